@@ -19,11 +19,13 @@ from simtune.experiments.sweep import run_sweep, write_json_atomic
 from simtune.experiments.synthetic import (
     ALL_METHODS,
     Job,
+    common_objectives,
     jobs_with_paths,
     plan,
     run_job,
     solution_accuracy_curves,
     summary_table,
+    timing_table,
 )
 
 
@@ -203,3 +205,55 @@ def test_a_result_of_another_configuration_is_refused_not_reused(tmp_path: Path)
     other = Job("ars", None, dim=4, index=0, seed=0, budget=9, mode="corrected")
     with pytest.raises(ValueError, match=r"another configuration .*'budget': \(4, 9\)"):
         run_sweep(run_job, jobs_with_paths([other], tmp_path), progress=False)
+
+
+def test_plot_merges_directories_and_compares_common_objectives(tmp_path: Path) -> None:
+    """A partial sweep of one method in another directory: merged, then cut to the shared
+    objectives; the timing table counts the jobs it used."""
+    run_sweep(
+        run_job, jobs_with_paths(plan(["ars"], [4], 3, [0], 5), tmp_path / "a"), progress=False
+    )
+    partial = plan(["gibo"], [4], 1, [0], 5, conventions=["corrected"])
+    run_sweep(run_job, jobs_with_paths(partial, tmp_path / "b"), progress=False)
+    records = load_records(tmp_path / "a") + load_records(tmp_path / "b")
+    kept = common_objectives(records)
+    assert sorted((r["label"], r["job"]["index"]) for r in kept) == [
+        ("ars", 0),
+        ("gibo[corrected]", 0),
+    ]
+    timing = {row["method"]: row for row in timing_table(records)}
+    assert timing["ars"]["jobs"] == 3 and timing["gibo[corrected]"]["jobs"] == 1
+    assert timing["ars"]["max s/job"] >= timing["ars"]["mean s/job"] > 0
+    out = tmp_path / "merged"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "simtune",
+            "plot",
+            "synthetic",
+            str(tmp_path / "a"),
+            str(tmp_path / "b"),
+            "--common-objectives",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    rows = [line for line in done.stdout.splitlines() if line.startswith("| ars |")]
+    assert rows and rows[0].startswith("| ars | 4 | 1 |"), done.stdout  # one objective, not 3
+    assert "gibo[corrected]" in (out / "time.md").read_text()
+    for name in ("within_model.png", "table.csv", "time.csv"):
+        assert (out / name).stat().st_size > 0
+
+
+def test_plot_reports_a_missing_directory(tmp_path: Path) -> None:
+    done = subprocess.run(
+        [sys.executable, "-m", "simtune", "plot", "synthetic", str(tmp_path / "nope")],
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 1
+    assert "no such result directory" in done.stderr

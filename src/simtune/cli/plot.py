@@ -1,4 +1,4 @@
-"""`simtune plot synthetic DIR`: figure and tables of a benchmark sweep."""
+"""`simtune plot synthetic DIR [DIR ...]`: figure and tables of benchmark sweeps."""
 
 from __future__ import annotations
 
@@ -12,31 +12,64 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     plot = subparsers.add_parser("plot", help="figures and tables from results")
     kinds = plot.add_subparsers(dest="kind", metavar="KIND", required=True)
     parser = kinds.add_parser(
-        "synthetic", help="within-model figure (2x3 panels) and SA table (CSV, Markdown)"
+        "synthetic",
+        help="within-model figure (2x3 panels), SA table and timing table (CSV, Markdown)",
+        description=(
+            "Read the result files of one or more `simtune bench synthetic` sweeps and write "
+            "within_model.png/.pdf, table.csv/.md (mean SA after 50/100/200 real evaluations, "
+            "mean evaluations to SA 0.5/0.7/0.9) and time.csv/.md (seconds per job)."
+        ),
     )
-    parser.add_argument("directory", type=Path, help="result directory of `simtune bench`")
-    parser.add_argument("--out", type=Path, help="output directory (default: DIRECTORY)")
+    parser.add_argument(
+        "directories",
+        type=Path,
+        nargs="+",
+        metavar="DIRECTORY",
+        help="result directory of `simtune bench synthetic` (several are merged)",
+    )
+    parser.add_argument("--out", type=Path, help="output directory (default: the first DIRECTORY)")
+    parser.add_argument(
+        "--common-objectives",
+        action="store_true",
+        help=(
+            "compare only the objectives every method has finished at each dimension "
+            "(for partial sweeps of expensive methods)"
+        ),
+    )
     parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:
     """Load the records, write the figure and the tables, print the Markdown table."""
     from simtune.experiments.metrics import load_records, markdown_table, write_table
-    from simtune.experiments.synthetic import solution_accuracy_curves, summary_table
+    from simtune.experiments.synthetic import (
+        common_objectives,
+        solution_accuracy_curves,
+        summary_table,
+        timing_table,
+    )
     from simtune.plots.synthetic import plot_within_model
 
-    records = load_records(args.directory)
+    records = []
+    for directory in args.directories:
+        if not directory.is_dir():
+            print(f"no such result directory: {directory}", file=sys.stderr)
+            return 1
+        records.extend(load_records(directory))
     if not records:
-        print(f"no result files under {args.directory}", file=sys.stderr)
+        names = ", ".join(str(d) for d in args.directories)
+        print(f"no result files under {names}", file=sys.stderr)
         return 1
-    out = args.out or args.directory
+    if args.common_objectives:
+        records = common_objectives(records)
+    out = args.out or args.directories[0]
+    out.mkdir(parents=True, exist_ok=True)
     curves = solution_accuracy_curves(records)
     rows = summary_table(curves)
     write_table(rows, out / "table.csv", out / "table.md")
+    write_table(timing_table(records), out / "time.csv", out / "time.md")
     files = plot_within_model(curves, out / "within_model")
     print(markdown_table(rows))
-    print(
-        "wrote " + ", ".join(str(p) for p in [*files, out / "table.csv", out / "table.md"]),
-        file=sys.stderr,
-    )
+    written = [*files, *(out / n for n in ("table.csv", "table.md", "time.csv", "time.md"))]
+    print("wrote " + ", ".join(str(p) for p in written), file=sys.stderr)
     return 0

@@ -227,6 +227,46 @@ def solution_accuracy_curves(records: list[dict[str, Any]]) -> dict[tuple[str, i
     return {key: _stack(curves) for key, curves in grouped.items()}
 
 
+def _objective_key(record: dict[str, Any]) -> tuple[Any, ...]:
+    job = record["job"]
+    return (job["index"], job["seed"], job["mode"], job["objective_seed"], job["budget"])
+
+
+def common_objectives(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The records of the objectives that every method run at their dimension has finished.
+
+    A partial sweep (an expensive method stopped early) otherwise compares means over different
+    objectives; this keeps, per dimension, only the (objective, seed) pairs present for every
+    method label that has any result at that dimension.
+    """
+    keys: dict[int, dict[str, set[tuple[Any, ...]]]] = {}
+    for record in records:
+        by_label = keys.setdefault(record["job"]["dim"], {})
+        by_label.setdefault(record["label"], set()).add(_objective_key(record))
+    shared = {dim: set.intersection(*by_label.values()) for dim, by_label in keys.items()}
+    return [r for r in records if _objective_key(r) in shared[r["job"]["dim"]]]
+
+
+def timing_table(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Mean and maximum wall seconds per job, and the CPU total, per (method label, dimension)."""
+    seconds: dict[tuple[str, int], list[float]] = {}
+    for record in records:
+        wall = record.get("wall_time", record.get("optimizer_seconds"))
+        if wall is not None:
+            seconds.setdefault((record["label"], record["job"]["dim"]), []).append(float(wall))
+    return [
+        {
+            "method": label,
+            "d": dim,
+            "jobs": len(values),
+            "mean s/job": float(np.mean(values)),
+            "max s/job": float(np.max(values)),
+            "total CPU min": float(np.sum(values)) / 60.0,
+        }
+        for (label, dim), values in sorted(seconds.items(), key=lambda i: (i[0][1], i[0][0]))
+    ]
+
+
 def _stack(curves: list[np.ndarray]) -> np.ndarray:
     lengths = sorted({len(c) for c in curves})
     if len(lengths) > 1:

@@ -59,7 +59,12 @@ def plot_within_model(curves: dict[tuple[str, int], np.ndarray], path: Path) -> 
         ax.grid(alpha=0.3)
     for ax in list(axes.flat)[len(dims) :]:
         ax.axis("off")
-    handles, names = axes.flat[0].get_legend_handles_labels()
+    legend: dict[str, object] = {}
+    for ax in axes.flat:  # a method may be missing from some panels (a partial sweep)
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            legend.setdefault(name, handle)
+    names = sorted(legend)
+    handles = [legend[name] for name in names]
     fig.legend(handles, names, loc="lower center", ncol=min(6, len(names)), frameon=False)
     fig.tight_layout(rect=(0, 0.08 if len(names) > 6 else 0.06, 1, 1))
     path.parent.mkdir(parents=True, exist_ok=True)
