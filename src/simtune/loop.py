@@ -189,23 +189,17 @@ def optimize(
             progress=progress,
         )
     result = Result(optimizer.theta, optimizer=optimizer)
-    bar = progress_bar(budget, progress)
-    try:
-        run_loop(
-            ask=optimizer.ask,
-            tell=optimizer.tell,
-            sources=sources,
-            result=result,
-            budget=budget,
-            max_sim_evaluations=max_sim_evaluations,
-            callback=callback,
-            bar=bar,
-        )
-    finally:
-        # Also on failure: the partial result in `error.result` carries the current θ*.
-        result.theta = optimizer.theta
-        if bar is not None:
-            bar.close()
+    run_loop(
+        ask=optimizer.ask,
+        tell=optimizer.tell,
+        theta=lambda: optimizer.theta,
+        sources=sources,
+        result=result,
+        budget=budget,
+        max_sim_evaluations=max_sim_evaluations,
+        callback=callback,
+        progress=progress,
+    )
     return result
 
 
@@ -218,10 +212,36 @@ def run_loop(
     budget: int,
     max_sim_evaluations: int | None,
     callback: Callable[[Evaluation], None] | None,
-    bar: Any = None,
+    theta: Callable[[], np.ndarray],
+    progress: bool = False,
     fail: Callable[[Query, str], Any] | None = None,
 ) -> None:
-    """The ask/evaluate/tell loop shared by in-memory and stored runs."""
+    """The ask/evaluate/tell loop shared by in-memory and stored runs.
+
+    `result` is extended in place. On return *and* on failure `result.theta` is set to
+    `theta()` (the partial result in `error.result` carries the current θ*), and the progress
+    bar over real evaluations (resumed at `result.n_real`) is closed.
+    """
+    bar = progress_bar(budget, progress, result.n_real)
+    try:
+        _loop(ask, tell, sources, result, budget, max_sim_evaluations, callback, bar, fail)
+    finally:
+        result.theta = theta()
+        if bar is not None:
+            bar.close()
+
+
+def _loop(
+    ask: Callable[[], Query],
+    tell: Callable[[Query, float], None],
+    sources: Mapping[str, Source],
+    result: Result,
+    budget: int,
+    max_sim_evaluations: int | None,
+    callback: Callable[[Evaluation], None] | None,
+    bar: Any,
+    fail: Callable[[Query, str], Any] | None,
+) -> None:
     n_real = result.n_real
     n_sim = result.n_sim
     while n_real < budget:

@@ -13,7 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from simtune.errors import EvaluationError
-from simtune.loop import Evaluation, Result, Source, progress_bar, run_loop
+from simtune.loop import Evaluation, Result, Source, run_loop
 from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import CommandSource
 from simtune.storage.study import Study, default_storage
@@ -52,23 +52,18 @@ def optimize_with_study(
             logger.info("study %r: budget %s -> %d", study, stored.budget, budget)
             stored.set_budget(budget)
         result = Result(stored.theta, history=told_evaluations(stored), optimizer=optimizer)
-        bar = progress_bar(budget, progress, result.n_real)
-        try:
-            run_loop(
-                ask=stored.ask,
-                tell=stored.tell,
-                fail=stored.fail,
-                sources=sources,
-                result=result,
-                budget=budget,
-                max_sim_evaluations=max_sim_evaluations,
-                callback=callback,
-                bar=bar,
-            )
-        finally:
-            result.theta = stored.theta
-            if bar is not None:
-                bar.close()
+        run_loop(
+            ask=stored.ask,
+            tell=stored.tell,
+            fail=stored.fail,
+            theta=lambda: stored.theta,
+            sources=sources,
+            result=result,
+            budget=budget,
+            max_sim_evaluations=max_sim_evaluations,
+            callback=callback,
+            progress=progress,
+        )
     return result
 
 
@@ -141,6 +136,7 @@ def run_study(
                 ask=ask,
                 tell=study.tell,
                 fail=fail,
+                theta=lambda: study.theta,
                 sources=sources,
                 result=result,
                 budget=study.budget,
@@ -156,8 +152,6 @@ def run_study(
                 on_failure(query, reason, retry)
             if not retry:
                 raise
-        finally:
-            result.theta = study.theta
     return result
 
 
