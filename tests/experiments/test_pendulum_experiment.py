@@ -146,3 +146,20 @@ def test_the_simulator_configuration_fits_everything_before_the_first_robot_roll
     assert record["n_sim"] >= 10 * N_WEIGHTS + 2
     assert record["optimizer"]["hyperparameters"] == "simulator"
     assert record["prior"]["n"] == 10 * N_WEIGHTS and record["robot_noise"] > 0
+
+
+def test_the_tuned_mean_configuration_starts_the_prior_mean_at_the_first_robot_cost() -> None:
+    """`tuned-mean` is `tuned` plus mean="first"; the trial's first robot rollout is θ₀, so the
+    optimizer's prior mean must end up at the cost told for it (a real rollout on the model)."""
+    from dataclasses import asdict
+
+    from simtune.experiments.pendulum import TrialJob, run_trial
+
+    tuned, shifted = CONFIGS["tuned"], CONFIGS["tuned-mean"]
+    assert asdict(tuned) | {"name": "tuned-mean", "mean": "first"} == asdict(shifted)
+    assert "mean" not in tuned.optimizer_kwargs("la-minucb-real", "corrected", seed=0)
+    assert shifted.optimizer_kwargs("la-minucb-real", "corrected", seed=0)["mean"] == "first"
+    assert shifted.optimizer_kwargs("hci-real", "corrected", seed=0)["mean"] == "first"
+    record = run_trial(asdict(TrialJob("la-minucb-real", 0, 3, config="tuned-mean")))
+    assert record["optimizer"]["mean"] == "first"
+    assert record["n_real"] == 3

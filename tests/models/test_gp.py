@@ -204,3 +204,25 @@ def test_shape_errors_name_the_argument() -> None:
         gp.remove(7)
     with pytest.raises(ShapeError, match="cannot infer the dimension"):
         DerivativeGP(torch.zeros(0), [], lengthscale=0.3, outputscale=1.0, noise=0.1)
+
+
+def test_with_mean_matches_a_model_built_with_that_mean() -> None:
+    """Oracle: the same data conditioned from scratch under the new constant mean."""
+    from simtune.models.gp import MultiSourceDerivativeGP
+    from simtune.models.kernels import SEKernel
+
+    rng = np.random.default_rng(0)
+    x = torch.from_numpy(rng.uniform(size=(7, 3)))
+    y = torch.from_numpy(rng.normal(size=7)) - 3.0
+    kernel = SEKernel.create([0.4, 0.5, 0.6], 1.5, 3)
+    before = MultiSourceDerivativeGP(x, y, kernel=kernel, noise=0.01, mean=0.0, n_sources=1)
+    fresh = MultiSourceDerivativeGP(x, y, kernel=kernel, noise=0.01, mean=-3.0, n_sources=1)
+    moved = before.with_mean(-3.0)
+    test = torch.from_numpy(rng.uniform(size=(5, 3)))
+    torch.testing.assert_close(moved.posterior(test).mean, fresh.posterior(test).mean)
+    torch.testing.assert_close(moved.posterior(test).variance, fresh.posterior(test).variance)
+    g_moved, g_fresh = moved.gradient_posterior(test[0]), fresh.gradient_posterior(test[0])
+    torch.testing.assert_close(g_moved.mean, g_fresh.mean)
+    assert before.mean == 0.0  # the original is unchanged
+    with pytest.raises(ValueError, match="finite"):
+        before.with_mean(float("inf"))

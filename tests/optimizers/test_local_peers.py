@@ -123,3 +123,66 @@ def test_each_method_improves_a_smooth_function(cls) -> None:
     )
     result = optimize(optimizer, quadratic, budget=24)
     assert quadratic(result.theta) > quadratic(np.array([0.3, 0.7])) + 0.1
+
+
+# ---------------------------------------------------------------------- mean="first"
+def test_mean_first_asks_what_the_same_optimizer_given_that_mean_asks() -> None:
+    """Oracle: an optimizer told the first robot value as its constant mean from the start.
+    The first query (θ0) does not depend on the mean, so every later one must be identical."""
+    x0 = np.array([0.3, 0.6])
+
+    def cost(theta: np.ndarray) -> float:
+        return 3.0 + float(np.sum((np.asarray(theta) - 0.7) ** 2))
+
+    settings = dict(lengthscale=0.3, outputscale=1.0, noise=1e-4, direction="minimize", seed=3)
+    first = LAMinUCB(x0, mean="first", **settings)
+    fixed = LAMinUCB(x0, mean=cost(x0), **settings)
+    for _ in range(8):
+        a, b = first.ask(), fixed.ask()
+        np.testing.assert_array_equal(a.theta, b.theta)
+        first.tell(a, cost(a.theta))
+        fixed.tell(b, cost(b.theta))
+    assert first.prior_mean == pytest.approx(cost(x0))
+    assert first.model.mean == fixed.model.mean == -cost(x0)  # maximize convention
+
+
+def test_mean_first_moves_la_minucb_off_the_optimistic_corners() -> None:
+    """With costs far above the prior mean 0 the look-ahead rule queries away from the data;
+    with mean="first" the first query after θ0 stays closer to θ0 (the bound is no longer
+    optimistic everywhere unexplored)."""
+    x0 = np.full(4, 0.5)
+
+    def cost(theta: np.ndarray) -> float:
+        return 3.0 + float(np.sum((np.asarray(theta) - 0.6) ** 2))
+
+    distances = {}
+    for mean in (None, "first"):
+        optimizer = LAMinUCB(
+            x0,
+            mean=mean,
+            lengthscale=0.3,
+            outputscale=1.0,
+            noise=1e-4,
+            delta=0.3,
+            direction="minimize",
+            bounds=([0.0] * 4, [1.0] * 4),
+            seed=0,
+        )
+        query = optimizer.ask()
+        optimizer.tell(query, cost(query.theta))
+        distances[mean] = float(np.linalg.norm(optimizer.ask().theta - x0))
+    assert distances["first"] < distances[None]
+
+
+@pytest.mark.parametrize(
+    ("mean", "extra", "message"),
+    [
+        ("last", {}, "number or 'first'"),
+        (float("nan"), {}, "finite"),
+        ("first", {"hyperparameters": "simulator"}, "both set the prior mean"),
+    ],
+)
+def test_mean_is_checked(mean, extra, message) -> None:
+    kwargs = {"lengthscale": 0.3} if not extra else {}
+    with pytest.raises(ValueError, match=message):
+        MinUCB(np.zeros(2), mean=mean, **kwargs, **extra)

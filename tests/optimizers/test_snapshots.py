@@ -37,6 +37,7 @@ VARIANTS: list[tuple[str, str, dict[str, Any], int]] = [
     ("mpd", "mpd", {}, 12),
     ("minucb", "minucb", {}, 12),
     ("la-minucb", "la-minucb", {}, 10),
+    ("minucb-first-mean", "minucb", {"mean": "first"}, 12),
 ]
 
 

@@ -174,7 +174,8 @@ def add_arguments(
         choices=sorted(CONFIGS),
         default=DEFAULT_CONFIG,
         help="named hyperparameter configuration: 'paper' (the paper's values and DMP) or "
-        "'tuned' (the paper's values with the published DMP and l = 0.3; default), "
+        "'tuned' (the paper's values with the published DMP and l = 0.3; default), 'tuned-mean' "
+        "('tuned' with the prior mean at the first robot cost instead of 0), "
         "'simulator' / 'paper-simulator' (nothing hand-tuned: hyperparameters fitted from the "
         "simulator, published / paper DMP)",
     )

@@ -61,6 +61,9 @@ class PendulumConfig:
     #: "fixed" (the values above) or "simulator": every kernel hyperparameter, δ and β fitted
     #: from the simulator before the first robot rollout (the values above are then unused).
     hyperparameters: str = "fixed"
+    #: constant prior mean of the cost (the optimizers' `mean`): None for 0, or "first" for the
+    #: first robot cost c(θ₀) (known after one rollout; robot data only).
+    mean: float | str | None = None
 
     @property
     def box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -74,6 +77,9 @@ class PendulumConfig:
         (:attr:`box`) and direction (minimize)."""
         from simtune.tasks.pendulum import N_WEIGHTS
 
+        # Only a configuration that sets a mean passes one, so that the stored configurations
+        # of the other runs stay as they were.
+        mean = {} if self.mean is None else {"mean": self.mean}
         if setting in PEER_SETTINGS:
             # GIBO's loop with each peer's own step: no commitment (α, L) and no η.
             return {
@@ -83,6 +89,7 @@ class PendulumConfig:
                 "delta": self.delta,
                 "convention": convention,
                 "seed": seed,
+                **mean,
             }
         if self.hyperparameters == "simulator":
             # Nothing hand-tuned: α and η keep the optimizers' meaning (η is a fraction of the
@@ -104,6 +111,7 @@ class PendulumConfig:
             "lipschitz": self.lipschitz,
             "convention": convention,
             "seed": seed,
+            **mean,
         }
         if setting == "shci-real":
             # The reference convention compares the SimToReal difference with beta/d; the
@@ -158,6 +166,18 @@ CONFIGS = {
         sim_lengthscale=0.35,
         sim_outputscale=0.25,
         dmp="reference",
+    ),
+    # `tuned` with the prior mean at the first robot cost c(θ₀) instead of 0: MinUCB's and
+    # LA-MinUCB's confidence bounds depend on the mean's level (docs/pendulum-results.md).
+    "tuned-mean": PendulumConfig(
+        "tuned-mean",
+        lengthscale=0.3,
+        outputscale=4.0,
+        noise=0.01,
+        sim_lengthscale=0.35,
+        sim_outputscale=0.25,
+        dmp="reference",
+        mean="first",
     ),
     # Zero hand-tuning (issue 14): the kernel hyperparameters, δ and β fitted from the
     # simulator at 10·d = 240 simulator rollouts before the first robot rollout; the robot's

@@ -13,6 +13,7 @@ With one source and no gaps this is the single-source model of GIBO (paper eq. m
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from typing import Any, NamedTuple
 
@@ -206,6 +207,16 @@ class MultiSourceDerivativeGP:
         return model
 
     # ------------------------------------------------------------------ construction helpers
+    def with_mean(self, mean: float) -> MultiSourceDerivativeGP:
+        """The same model with constant prior mean `mean` (same data and factor)."""
+        if not math.isfinite(mean):
+            raise ValueError(f"mean must be finite, got {mean!r}")
+        clone = object.__new__(type(self))
+        clone.__dict__.update(self.__dict__)
+        clone.mean = float(mean)
+        clone._alpha = clone._solve_alpha()
+        return clone
+
     def _replace_data(
         self, x: Tensor, y: Tensor, s: Tensor, factor: Tensor
     ) -> MultiSourceDerivativeGP:

@@ -120,7 +120,9 @@ class GIBO(Optimizer):
             hyperparameters="simulator").
         outputscale: signal variance σ_f².
         noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction).
+        mean: constant prior mean of f (in the user's direction), or "first": the value of the
+            first real evaluation (the robot's cost at x0, known after one rollout), for methods
+            whose rule depends on the level of the prior mean (e.g. MinUCB's bounds).
         eta: step size η, or a schedule {update index: η} (the last key ≤ index applies).
         delta: half-width of the local query box θ* ± δ (default 0.2; with
             hyperparameters="simulator", 0.5 × the mean fitted lengthscale).
@@ -159,7 +161,7 @@ class GIBO(Optimizer):
         lengthscale: Any = None,
         outputscale: float | None = None,
         noise: float | None = None,
-        mean: float | None = None,
+        mean: float | str | None = None,
         bounds: Any = None,
         eta: float | Mapping[int, float] = 0.25,
         delta: float | None = None,
@@ -191,6 +193,13 @@ class GIBO(Optimizer):
                 f"got {hyperparameters!r}"
             )
         from_sim = hyperparameters == "simulator"
+        self._mean_from_first = mean == "first"
+        if self._mean_from_first and from_sim:
+            raise ValueError(
+                "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
+            )
+        if isinstance(mean, str) and not self._mean_from_first:
+            raise ValueError(f"mean must be a number or 'first', got {mean!r}")
         self._given = {
             name: value
             for name, value in (
@@ -200,7 +209,7 @@ class GIBO(Optimizer):
                 ("mean", mean),
                 ("delta", delta),
             )
-            if value is not None
+            if value is not None and not (name == "mean" and self._mean_from_first)
         }
         if from_sim:
             self._setup_prior(prior_design, prior_radius)
@@ -215,7 +224,9 @@ class GIBO(Optimizer):
         lengthscale = 1.0 if lengthscale is None else lengthscale
         outputscale = 1.0 if outputscale is None else outputscale
         noise = 0.01 if noise is None else noise
-        mean = 0.0 if mean is None else mean
+        mean = 0.0 if mean is None or self._mean_from_first else mean
+        if not math.isfinite(float(mean)):
+            raise ValueError(f"mean must be finite, got {mean!r}")
         delta = 0.2 if delta is None else delta
         if not (math.isfinite(delta) and delta > 0):
             raise ValueError(f"delta must be a positive finite half-width, got {delta}")
@@ -443,6 +454,7 @@ class GIBO(Optimizer):
                 "outputscale": self.kernel.outputscale,
             },
             "model": self.model.to_state(),
+            "mean_from_first": self._mean_from_first,
             "updates": [_record_state(record) for record in self.updates],
             "phase": self._phase,
             "gathering": None
@@ -478,6 +490,9 @@ class GIBO(Optimizer):
             kernel["outputscale"],
         )
         self.model = MultiSourceDerivativeGP.from_state(state["model"])
+        # Absent in snapshots written before mean="first" existed (then the mean was fixed).
+        self._mean_from_first = bool(state.get("mean_from_first", False))
+        self.prior_mean = self._sign * self.model.mean
         if self.model.dim != d or self.model.n_sources != len(self.source_names):
             raise StateError("the stored model does not fit this optimizer's sources/dimension")
         self.updates = [_record_from_state(item, d) for item in state["updates"]]
@@ -644,6 +659,11 @@ class GIBO(Optimizer):
             yield from self._pair(observation)
 
     def _add(self, observation: Observation, source: int) -> None:
+        if self._mean_from_first and source == REAL:
+            # mean="first": the prior mean is the first robot value (user direction).
+            self._mean_from_first = False
+            self.prior_mean = self._sign * float(observation.value)
+            self.model = self.model.with_mean(float(observation.value))
         self.model = self.model.condition(
             observation.theta.reshape(1, -1), [observation.value], [source]
         )
