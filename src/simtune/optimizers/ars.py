@@ -1,14 +1,14 @@
 """Augmented random search (ARS, Mania et al. 2018), as the synthetic benchmark runs it.
 
-One step (spec §6, "rs"), from the centre θ:
+One step (the published benchmark's "rs" method), from the centre θ:
     δ_1, …, δ_N ~ N(0, I_d)                   N = 1 + ⌊d/8⌋ directions
     r_k⁺ = f(θ + ν δ_k),  r_k⁻ = f(θ − ν δ_k)    2N counted evaluations, no centre evaluation
     keep the b directions with the largest max(r_k⁺, r_k⁻)   (b = N: all of them)
     θ ← θ + α / (b σ_R) Σ_k (r_k⁺ − r_k⁻) δ_k       σ_R = std of the 2b rewards used
 
 The benchmark uses α = 0.02, b = N and ν = 0.2·l(d) (one tenth of the mean generating lengthscale,
-spec §7.1). With bounds, perturbed points and the centre are clipped into them. When all rewards
-are equal (σ_R = 0) the differences vanish too and the step is zero.
+docs/synthetic.md, "Generation"). With bounds, perturbed points and the centre are clipped into
+them. When all rewards are equal (σ_R = 0) the differences vanish too and the step is zero.
 """
 
 from __future__ import annotations
@@ -27,6 +27,7 @@ from simtune.optimizers.base import (
     StateError,
     _array,
     _integer,
+    arguments_of,
 )
 
 logger = logging.getLogger(__name__)
@@ -37,7 +38,7 @@ class ARS(Optimizer):
 
     Args:
         x0: `d` start point (the first centre).
-        nu: perturbation scale ν (the benchmark: 0.2·l(d), spec §7.1).
+        nu: perturbation scale ν (the benchmark: 0.2·l(d), :mod:`simtune.experiments.synthetic`).
         step_size: α.
         num_directions: N, directions per step (default 1 + ⌊d/8⌋).
         top_directions: b ≤ N, directions used in the update (default N).
@@ -62,7 +63,7 @@ class ARS(Optimizer):
         direction: str = "maximize",
         seed: int = 0,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
+        config = arguments_of(locals())
         super().__init__(x0=x0, bounds=bounds, direction=direction, seed=seed, config=config)
         if not (np.isfinite(nu) and nu > 0):
             raise ValueError(f"nu must be a positive perturbation scale, got {nu!r}")

@@ -36,7 +36,7 @@ import torch
 from scipy.optimize import minimize
 
 from simtune.models.kernels import DTYPE
-from simtune.optimizers.base import Routine
+from simtune.optimizers.base import Routine, arguments_of
 from simtune.optimizers.gp_baseline import GPBaseline
 from simtune.threads import decision_threads
 
@@ -93,33 +93,13 @@ class CRBO(GPBaseline):
         direction: str = "maximize",
         seed: int = 0,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        super().__init__(
-            x0=x0,
-            bounds=bounds,
-            lengthscale=lengthscale,
-            outputscale=outputscale,
-            noise=noise,
-            mean=mean,
-            hyperparameters=hyperparameters,
-            hyperpriors=hyperpriors,
-            direction=direction,
-            seed=seed,
-            config=config,
-            needs_bounds=False,
-        )
+        super().__init__(arguments_of(locals()), needs_bounds=False)
         if not 0 < gamma < 1:
             raise ValueError(f"gamma must lie in (0, 1), got {gamma!r}")
         if not (np.isfinite(beta) and beta >= 0):
             raise ValueError(f"beta must be non-negative, got {beta!r}")
-        if num_restarts < 1 or raw_samples < 1:
-            raise ValueError(
-                f"num_restarts and raw_samples must be >= 1, got {num_restarts}, {raw_samples}"
-            )
         self.gamma = float(gamma)
         self.beta = float(beta)
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
         if self.ball_radius() is None:
             raise ValueError(
                 f"the confidence region is empty: noise/outputscale = {self.noise}/"

@@ -1,6 +1,6 @@
 """Vanilla Bayesian optimization with expected improvement (EI-BO, Jones et al. 1998).
 
-As the synthetic benchmark runs it (spec §6, "vbo"):
+As the synthetic benchmark runs it (the published benchmark's "vbo" method):
     D_0 = {(x0, y0)}                          the data start with the first query at x0
     x_{t+1} = argmax_{x ∈ [lower, upper]} log EI(x),   EI(x) = E[max(f(x) − y*, 0) | D_t]
     y* = max_i y_i                            the best *noisy* observation
@@ -17,9 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from simtune.acquisition.optimize import maximize
-from simtune.models.kernels import DTYPE
-from simtune.optimizers.base import Routine
+from simtune.optimizers.base import Routine, arguments_of
 from simtune.optimizers.gp_baseline import GPBaseline
 
 
@@ -64,27 +62,7 @@ class EIBO(GPBaseline):
         direction: str = "maximize",
         seed: int = 0,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        super().__init__(
-            x0=x0,
-            bounds=bounds,
-            lengthscale=lengthscale,
-            outputscale=outputscale,
-            noise=noise,
-            mean=mean,
-            hyperparameters=hyperparameters,
-            hyperpriors=hyperpriors,
-            direction=direction,
-            seed=seed,
-            config=config,
-            needs_bounds=True,
-        )
-        if num_restarts < 1 or raw_samples < 1:
-            raise ValueError(
-                f"num_restarts and raw_samples must be >= 1, got {num_restarts}, {raw_samples}"
-            )
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
+        super().__init__(arguments_of(locals()), needs_bounds=True)
 
     @property
     def theta(self) -> np.ndarray:
@@ -97,18 +75,4 @@ class EIBO(GPBaseline):
 
     def _next_point(self) -> np.ndarray:
         """argmax of log EI(x; y* = max y) inside the bounds."""
-        from botorch.acquisition import LogExpectedImprovement
-
-        acquisition = LogExpectedImprovement(
-            self._botorch_model(), best_f=float(self.model.train_Y.max())
-        )
-        lower, upper = self._box()
-        best = maximize(
-            lambda x: acquisition(x.to(DTYPE).unsqueeze(-2)),
-            lower,
-            upper,
-            rng=self.rng,
-            num_restarts=self.num_restarts,
-            raw_samples=self.raw_samples,
-        )
-        return best.x.detach().numpy().astype(np.float64)
+        return self._log_ei_point(*self._box())

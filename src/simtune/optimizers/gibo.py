@@ -39,6 +39,7 @@ from simtune.optimizers.base import (
     StateError,
     _array,
     _integer,
+    arguments_of,
 )
 
 REAL = 0
@@ -178,7 +179,7 @@ class GIBO(Optimizer):
         prior_radius: Any = None,
         **extra: Any,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "extra", "__class__")}
+        config = arguments_of(locals(), skip=("extra",))
         config.update(extra.pop("_config_extra", {}))
         if extra:
             raise TypeError(f"unexpected arguments for {type(self).__name__}: {sorted(extra)}")

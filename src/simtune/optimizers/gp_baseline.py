@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
+from simtune.acquisition.optimize import maximize
 from simtune.models.fitting import resolve_hyperpriors
 from simtune.models.gp import DerivativeGP, _kernel_from_state, _kernel_state
 from simtune.models.kernels import DTYPE, SEKernel
@@ -38,52 +39,76 @@ logger = logging.getLogger(__name__)
 class GPBaseline(Optimizer):
     """Base of the GP baselines: validated hyperparameters, the data model, evaluation helpers.
 
-    Args:
+    Every subclass takes the arguments in `SHARED_ARGUMENTS` (spelled out in its own signature,
+    with its own defaults) and passes all of its constructor arguments on as `arguments`; this
+    class validates and keeps the shared ones:
+
         x0: `d` start point; the first query.
         bounds: `(lower, upper)`, required when `needs_bounds`.
         lengthscale: `d` (or scalar) SE lengthscales l.
         outputscale: signal variance σ_f².
         noise: observation noise variance σ_n².
         mean: constant prior mean of f (in the user's direction).
+        num_restarts: starts of the acquisition maximizer (>= 1).
+        raw_samples: raw samples scored to choose the starts (>= 1).
         hyperparameters: "fixed" (default) or "map" (refit l and σ_f² before each decision once
             `2·d` points are observed; see :func:`simtune.models.fitting.fit_map`).
         hyperpriors: MAP hyperpriors.
         direction: "maximize" or "minimize".
         seed: seed of every random choice.
-        config: every constructor argument of the subclass.
+
+    Args:
+        arguments: every constructor argument of the subclass (what `config()` returns).
         needs_bounds: whether the method is undefined without bounds.
     """
 
-    def __init__(
-        self,
-        *,
-        x0: Any,
-        bounds: Any,
-        lengthscale: Any,
-        outputscale: float,
-        noise: float,
-        mean: float,
-        hyperparameters: str,
-        hyperpriors: Mapping[str, Any] | None,
-        direction: str,
-        seed: int,
-        config: Mapping[str, Any],
-        needs_bounds: bool,
-    ) -> None:
-        super().__init__(x0=x0, bounds=bounds, direction=direction, seed=seed, config=config)
+    SHARED_ARGUMENTS: ClassVar[tuple[str, ...]] = (
+        "x0",
+        "bounds",
+        "lengthscale",
+        "outputscale",
+        "noise",
+        "mean",
+        "num_restarts",
+        "raw_samples",
+        "hyperparameters",
+        "hyperpriors",
+        "direction",
+        "seed",
+    )
+
+    def __init__(self, arguments: Mapping[str, Any], *, needs_bounds: bool) -> None:
+        missing = [name for name in self.SHARED_ARGUMENTS if name not in arguments]
+        if missing:
+            raise TypeError(f"{type(self).__name__} passes no {missing} to GPBaseline")
+        a = arguments
+        super().__init__(
+            x0=a["x0"], bounds=a["bounds"], direction=a["direction"], seed=a["seed"], config=a
+        )
         if needs_bounds and self.bounds is None:
             raise ValueError(
                 f"{type(self).__name__} searches inside bounds; pass bounds=(lower, upper)"
             )
+        noise = a["noise"]
         if not (np.isfinite(noise) and noise > 0):
             raise ValueError(f"noise must be a positive finite variance, got {noise!r}")
-        self.kernel = SEKernel.create(lengthscale, outputscale, self.dim)
+        self.kernel = SEKernel.create(a["lengthscale"], a["outputscale"], self.dim)
         self.noise = float(noise)
-        self.prior_mean = float(mean)
-        self.hyperparameters = hyperparameters
+        self.prior_mean = float(a["mean"])
+        self.hyperparameters = a["hyperparameters"]
         self.hyperpriors = resolve_hyperpriors(
-            hyperparameters, hyperpriors, self.kernel.lengthscale.tolist(), self.kernel.outputscale
+            a["hyperparameters"],
+            a["hyperpriors"],
+            self.kernel.lengthscale.tolist(),
+            self.kernel.outputscale,
         )
+        num_restarts, raw_samples = a["num_restarts"], a["raw_samples"]
+        if num_restarts < 1 or raw_samples < 1:
+            raise ValueError(
+                f"num_restarts and raw_samples must be >= 1, got {num_restarts}, {raw_samples}"
+            )
+        self.num_restarts = int(num_restarts)
+        self.raw_samples = int(raw_samples)
         self.model = self._empty_model()
         self._update = 0
 
@@ -160,6 +185,34 @@ class GPBaseline(Optimizer):
     def _botorch_model(self) -> Any:
         """BoTorch `SingleTaskGP` equal to `self.model` (fixed hyperparameters, eval mode)."""
         return self.model.to_botorch()
+
+    def _maximize_botorch(
+        self, acquisition: Any, lower: Any, upper: Any
+    ) -> tuple[np.ndarray, float]:
+        """Maximum (point, value) of a q = 1 BoTorch acquisition inside [lower, upper].
+
+        Multi-start L-BFGS-B (:func:`simtune.acquisition.optimize.maximize`) with this
+        optimizer's `num_restarts`, `raw_samples` and generator.
+        """
+        best = maximize(
+            lambda x: acquisition(x.unsqueeze(-2)),
+            torch.as_tensor(lower, dtype=DTYPE),
+            torch.as_tensor(upper, dtype=DTYPE),
+            rng=self.rng,
+            num_restarts=self.num_restarts,
+            raw_samples=self.raw_samples,
+        )
+        return best.x.detach().numpy().astype(np.float64), best.value
+
+    def _log_ei_point(self, lower: Any, upper: Any) -> np.ndarray:
+        """argmax of log EI(x; y* = max y) inside [lower, upper] (BoTorch's
+        `LogExpectedImprovement`: EI's maximizer, with usable gradients where EI underflows)."""
+        from botorch.acquisition import LogExpectedImprovement
+
+        acquisition = LogExpectedImprovement(
+            self._botorch_model(), best_f=float(self.model.train_Y.max())
+        )
+        return self._maximize_botorch(acquisition, lower, upper)[0]
 
     # ------------------------------------------------------------------ recommendations
     def _best_mean_point(self) -> np.ndarray:

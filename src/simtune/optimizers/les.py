@@ -29,9 +29,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from simtune.acquisition.optimize import maximize
 from simtune.models.kernels import DTYPE
-from simtune.optimizers.base import Routine
+from simtune.optimizers.base import Routine, arguments_of
 from simtune.optimizers.gp_baseline import GPBaseline
 from simtune.threads import decision_threads
 
@@ -85,27 +84,11 @@ class LES(GPBaseline):
         direction: str = "maximize",
         seed: int = 0,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        super().__init__(
-            x0=x0,
-            bounds=bounds,
-            lengthscale=lengthscale,
-            outputscale=outputscale,
-            noise=noise,
-            mean=mean,
-            hyperparameters=hyperparameters,
-            hyperpriors=hyperpriors,
-            direction=direction,
-            seed=seed,
-            config=config,
-            needs_bounds=True,
-        )
+        super().__init__(arguments_of(locals()), needs_bounds=True)
         counts = {
             "num_path_samples": num_path_samples,
             "num_descent_steps": num_descent_steps,
             "sequence_subsample_size": sequence_subsample_size,
-            "num_restarts": num_restarts,
-            "raw_samples": raw_samples,
         }
         for name, value in counts.items():
             if int(value) < 1:
@@ -116,8 +99,6 @@ class LES(GPBaseline):
         self.num_descent_steps = int(num_descent_steps)
         self.learning_rate = float(learning_rate)
         self.sequence_subsample_size = int(sequence_subsample_size)
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
 
     @property
     def theta(self) -> np.ndarray:
@@ -151,13 +132,6 @@ class LES(GPBaseline):
                     bounds=torch.stack([lower, upper]),
                     sequence_subsample_size=self.sequence_subsample_size,
                 )
-            best = maximize(
-                lambda x: acquisition(x.unsqueeze(-2)),
-                lower,
-                upper,
-                rng=self.rng,
-                num_restarts=self.num_restarts,
-                raw_samples=self.raw_samples,
-            )
-        logger.debug("LES: incumbent %s, information %.4g", incumbent.tolist(), best.value)
-        return best.x.detach().numpy().astype(np.float64)
+            x, information = self._maximize_botorch(acquisition, lower, upper)
+        logger.debug("LES: incumbent %s, information %.4g", incumbent.tolist(), information)
+        return x

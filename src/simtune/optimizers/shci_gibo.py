@@ -16,8 +16,9 @@ SimToReal test on the best simulator candidate x:
                 first candidate of an update, and of each further simulator)
 A rejected simulator candidate is not evaluated.
 
-Model (spec §5.1): f_sim = f + g with g ~ GP(0, K_m) independent of f (`gap_on="sim"`), or the
-paper text's variant f_real = f_sim + g (`gap_on="real"`, one simulator only).
+Model (docs/deviations.md S8): f_sim = f + g with g ~ GP(0, K_m) independent of f
+(`gap_on="sim"`), or the paper text's variant f_real = f_sim + g (`gap_on="real"`, one
+simulator only).
 """
 
 from __future__ import annotations

@@ -35,11 +35,18 @@ from typing import Any
 import numpy as np
 import torch
 
-from simtune.acquisition.optimize import maximize
 from simtune.models.kernels import DTYPE
 from simtune.models.linalg import robust_cholesky
 from simtune.models.pathwise import DEFAULT_FEATURES, pathwise_sample
-from simtune.optimizers.base import Observation, Query, Routine, StateError, _array, _integer
+from simtune.optimizers.base import (
+    Observation,
+    Query,
+    Routine,
+    StateError,
+    _array,
+    _integer,
+    arguments_of,
+)
 from simtune.optimizers.gp_baseline import GPBaseline
 
 logger = logging.getLogger(__name__)
@@ -119,21 +126,7 @@ class TuRBO(GPBaseline):
         direction: str = "maximize",
         seed: int = 0,
     ) -> None:
-        config = {k: v for k, v in locals().items() if k not in ("self", "__class__")}
-        super().__init__(
-            x0=x0,
-            bounds=bounds,
-            lengthscale=lengthscale,
-            outputscale=outputscale,
-            noise=noise,
-            mean=mean,
-            hyperparameters=hyperparameters,
-            hyperpriors=hyperpriors,
-            direction=direction,
-            seed=seed,
-            config=config,
-            needs_bounds=True,
-        )
+        super().__init__(arguments_of(locals()), needs_bounds=True)
         if acquisition not in ACQUISITIONS:
             raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got {acquisition!r}")
         if not 0 < length_min <= length_init <= length_max:
@@ -159,8 +152,6 @@ class TuRBO(GPBaseline):
         self.n_candidates = (
             min(5000, max(2000, 200 * self.dim)) if n_candidates is None else int(n_candidates)
         )
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
         for name in (
             "success_tolerance",
             "failure_tolerance",
@@ -311,22 +302,6 @@ class TuRBO(GPBaseline):
         if self.acquisition == "ei":
             return self._log_ei_point(lower, upper)
         return self._thompson_point(lower, upper)
-
-    def _log_ei_point(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
-        from botorch.acquisition import LogExpectedImprovement
-
-        acquisition = LogExpectedImprovement(
-            self._botorch_model(), best_f=float(self.model.train_Y.max())
-        )
-        best = maximize(
-            lambda x: acquisition(x.unsqueeze(-2)),
-            torch.as_tensor(lower, dtype=DTYPE),
-            torch.as_tensor(upper, dtype=DTYPE),
-            rng=self.rng,
-            num_restarts=self.num_restarts,
-            raw_samples=self.raw_samples,
-        )
-        return best.x.detach().numpy().astype(np.float64)
 
     def _thompson_point(self, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
         """Maximizer of one posterior sample (pathwise or joint) over candidates in the TR."""
