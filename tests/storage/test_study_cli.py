@@ -87,7 +87,7 @@ def test_status_list_export_and_report(tmp_path, capsys):
     status = _main_json(capsys, "status", "shci", "--storage", path)
     assert status["evaluations"]["failed"] == {failed.source: 1}
     assert status["pending"]["id"] == failed.id + 1
-    assert status["budget"] == 4 and status["policy_updates"] >= 0
+    assert status["budget"] == 4 and status["policy_updates"] == 0  # all five asks in update 0
     assert "pending        query" in _main(capsys, "status", "shci", "--storage", path)[1]
 
     listed = _main_json(capsys, "list", "--storage", path)
@@ -107,6 +107,13 @@ def test_status_list_export_and_report(tmp_path, capsys):
     )
     assert (out / "progress.png").read_bytes()[:4] == b"\x89PNG"
     assert "| update |" in (out / "updates.md").read_text()
+
+    # Once the first policy update is complete, status counts it (the asks' update index).
+    with Study.load(path, "shci") as study:
+        while (query := study.ask()).update == 0:
+            study.tell(query.id, evaluate(query))
+    assert query.update == 1
+    assert _main_json(capsys, "status", "shci", "--storage", path)["policy_updates"] == 1
 
 
 def test_cli_errors_are_one_line_with_a_specific_message(tmp_path, capsys):

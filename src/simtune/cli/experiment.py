@@ -43,22 +43,18 @@ def add_fancy_arguments(parser: argparse.ArgumentParser) -> None:
     """Options of `simtune experiment fancy-gym`."""
     from simtune.experiments.fancy_gym import CONTEXTS, ENVS, METHODS, PROFILES
 
-    parser.add_argument(
-        "--envs",
-        nargs="+",
-        choices=ENVS,
-        default=list(ENVS),
-        metavar="ENV",
-        help=f"environments (default all: {' '.join(ENVS)})",
-    )
-    parser.add_argument(
-        "--methods",
-        nargs="+",
-        choices=METHODS,
-        default=list(METHODS),
-        metavar="METHOD",
-        help=f"methods (default all: {' '.join(METHODS)})",
-    )
+    for flag, choices, metavar, what in (
+        ("--envs", ENVS, "ENV", "environments"),
+        ("--methods", METHODS, "METHOD", "methods"),
+    ):
+        parser.add_argument(
+            flag,
+            nargs="+",
+            choices=choices,
+            default=list(choices),
+            metavar=metavar,
+            help=f"{what} (default all: {' '.join(choices)})",
+        )
     parser.add_argument(
         "--profile",
         choices=sorted(PROFILES),

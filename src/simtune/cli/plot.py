@@ -20,14 +20,7 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "mean evaluations to SA 0.5/0.7/0.9) and time.csv/.md (seconds per job)."
         ),
     )
-    parser.add_argument(
-        "directories",
-        type=Path,
-        nargs="+",
-        metavar="DIRECTORY",
-        help="result directory of `simtune bench synthetic` (several are merged)",
-    )
-    parser.add_argument("--out", type=Path, help="output directory (default: the first DIRECTORY)")
+    _add_directories(parser, "result directory of `simtune bench synthetic`")
     parser.add_argument(
         "--common-objectives",
         action="store_true",
@@ -47,15 +40,20 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "episodes, and seconds per run)."
         ),
     )
-    fancy.add_argument(
+    _add_directories(fancy, "output directory of `simtune experiment fancy-gym`")
+    fancy.set_defaults(handler=run_fancy_gym)
+
+
+def _add_directories(parser: argparse.ArgumentParser, what: str) -> None:
+    """The input directories (`what`, several are merged) and --out of a `plot` kind."""
+    parser.add_argument(
         "directories",
         type=Path,
         nargs="+",
         metavar="DIRECTORY",
-        help="output directory of `simtune experiment fancy-gym` (several are merged)",
+        help=f"{what} (several are merged)",
     )
-    fancy.add_argument("--out", type=Path, help="output directory (default: the first DIRECTORY)")
-    fancy.set_defaults(handler=run_fancy_gym)
+    parser.add_argument("--out", type=Path, help="output directory (default: the first DIRECTORY)")
 
 
 def run_fancy_gym(args: argparse.Namespace) -> int:

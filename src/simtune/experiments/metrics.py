@@ -2,7 +2,7 @@
 
 Notation:
     v_k   value of the method's guess θ* after k counted (real) evaluations, k = 0 … B
-    b_k = max_{j ≤ k} v_j                         the best iterate so far (spec §7.6)
+    b_k = max_{j ≤ k} v_j                         the best iterate so far (docs/deviations.md Y5)
     SA_k = b_k / f_max                            solution accuracy (synthetic)
     N(y) = min{k : level_k ≥ y}, or B if never     evaluations needed to reach level y
 """
@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import csv
 import json
-from collections.abc import Iterable, Mapping, Sequence
+from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -69,11 +69,3 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], digits: int = 3) -> str:
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(cell(row[c]) for c in columns) + " |" for row in rows]
     return "\n".join(lines) + "\n"
-
-
-def mean_std(values: Iterable[float]) -> tuple[float, float]:
-    """Mean and (population) standard deviation; NaN for an empty input."""
-    array = np.asarray(list(values), dtype=np.float64)
-    if array.size == 0:
-        return float("nan"), float("nan")
-    return float(array.mean()), float(array.std())

@@ -1,12 +1,14 @@
-"""Within-model benchmark (paper Section "Synthetic experiments", spec §6-7).
+"""Within-model benchmark (paper Section "Synthetic experiments"; docs/synthetic-results.md).
 
 One job = (method, convention, dimension, objective index, seed): build the objective, run the
-method with the spec's configuration for `budget` real evaluations, and record after every real
+method with the configuration below for `budget` real evaluations, and record after every real
 evaluation the noiseless f at the method's current guess θ*. Solution accuracy is the running
-best of those values divided by f_max (spec §7.6: the best iterate so far; simulator queries are
-not on the x axis). Result files: `<out>/<label>/d<dd>/f<iii>-s<seed>.json`.
+best of those values divided by f_max (the best iterate so far, docs/deviations.md Y5 and the
+bookkeeping note below it; simulator queries are not on the x axis). Result files:
+`<out>/<label>/d<dd>/f<iii>-s<seed>.json`.
 
-Method configurations (spec §7.4), with the true generating hyperparameters:
+Method configurations (the published ones, docs/deviations.md S7), with the true generating
+hyperparameters:
     GIBO / HCI-GIBO   η 0.25, δ 0.2, window 5·d, α 0.95; reference: no bounds (f is defined on
                       ℝ^d); corrected: bounds [0, 1]^d and (HCI-GIBO, S-HCI-GIBO) the
                       calibrated commitment's defaults: exact rule, step control, no θ*
@@ -25,7 +27,6 @@ Method configurations (spec §7.4), with the true generating hyperparameters:
 
 from __future__ import annotations
 
-import platform
 from collections.abc import Iterable, Sequence
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -189,7 +190,7 @@ def method_config(job: Job, objective: Any) -> dict[str, Any]:
                 sim_outputscale=GAP_OUTPUTSCALE,
             )
             if job.convention == "reference":
-                # Queries anywhere in [0, 1]^d, θ* not clipped (spec §7.4, §10.9, §10.19).
+                # Queries anywhere in [0, 1]^d, θ* not clipped (docs/deviations.md S7, B1).
                 config.update(acquisition_box=unit, beta=1.0)
             else:
                 config.update(beta=1.0 / d)
@@ -217,11 +218,8 @@ def run_job(job_dict: dict[str, Any]) -> dict[str, Any]:
     one stream in call order (:mod:`simtune.tasks.synthetic.task`), so a run is repeated from
     scratch rather than resumed from a study.
     """
-    import botorch
-    import torch
-
-    import simtune
     from simtune.experiments.trials import execute_trial
+    from simtune.storage.replay import installed_versions
     from simtune.tasks.registry import make_task
 
     job = Job(**job_dict)
@@ -250,13 +248,7 @@ def run_job(job_dict: dict[str, Any]) -> dict[str, Any]:
         "job": asdict(job),
         "label": job.label,
         "config": optimizer.config(),
-        "versions": {
-            "simtune": simtune.__version__,
-            "torch": torch.__version__,
-            "botorch": botorch.__version__,
-            "numpy": np.__version__,
-            "python": platform.python_version(),
-        },
+        "versions": installed_versions(),
         "f_max": float(objective.f_max),
         "values": [task.score(theta) for theta in trial.guesses],
         "n_sim": sims,

@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from simtune.optimizers.base import Routine, arguments_of
+from simtune.optimizers.base import arguments_of
 from simtune.optimizers.gp_baseline import GPBaseline
 
 
@@ -67,11 +67,6 @@ class EIBO(GPBaseline):
     @property
     def theta(self) -> np.ndarray:
         return self._best_mean_point()
-
-    def _loop(self) -> Routine:
-        while True:
-            self._refit()
-            yield from self._evaluate(self._next_point(), role="query")
 
     def _next_point(self) -> np.ndarray:
         """argmax of log EI(x; y* = max y) inside the bounds."""

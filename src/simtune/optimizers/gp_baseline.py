@@ -133,7 +133,14 @@ class GPBaseline(Optimizer):
         self._update += 1
 
     def _loop(self) -> Routine:
-        """The routine after the first evaluation (every query is one loop turn)."""
+        """The routine after the first evaluation: refit (if "map"), then query `_next_point()`;
+        every query is one turn."""
+        while True:
+            self._refit()
+            yield from self._evaluate(self._next_point(), role="query")
+
+    def _next_point(self) -> np.ndarray:
+        """The next query (the method's acquisition maximizer)."""
         raise NotImplementedError
 
     def _routine(self) -> Routine:

@@ -30,7 +30,7 @@ import numpy as np
 import torch
 
 from simtune.models.kernels import DTYPE
-from simtune.optimizers.base import Routine, arguments_of
+from simtune.optimizers.base import arguments_of
 from simtune.optimizers.gp_baseline import GPBaseline
 from simtune.threads import decision_threads
 
@@ -103,11 +103,6 @@ class LES(GPBaseline):
     @property
     def theta(self) -> np.ndarray:
         return self._best_mean_point()
-
-    def _loop(self) -> Routine:
-        while True:
-            self._refit()
-            yield from self._evaluate(self._next_point(), role="query")
 
     def _next_point(self) -> np.ndarray:
         """argmax of the LES mutual information for the sequences started at the incumbent."""

@@ -2,7 +2,7 @@
 
 One panel per dimension. For each SA level y ∈ [0, 0.99] the x coordinate is the mean over
 objectives of the evaluations needed to reach y (capped at the budget), with ± one standard
-deviation shaded horizontally — the published plot's construction (spec §7.6).
+deviation shaded horizontally — the published plot's construction (docs/synthetic-results.md).
 """
 
 from __future__ import annotations

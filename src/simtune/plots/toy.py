@@ -234,27 +234,11 @@ def _legend_handles(*, acquisition: bool) -> list[Line2D | Patch]:
             [], [], color=REAL_COLOR, lw=1.5, ls="--", label=r"posterior mean $\mu$, $\nabla\mu$"
         ),
         Patch(color=REAL_COLOR, alpha=0.2, label="± 1 posterior std"),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="*",
-            ms=11,
-            color=REAL_COLOR,
-            mec="black",
-            mew=0.5,
-            label="robot data",
-        ),
-        Line2D(
-            [],
-            [],
-            ls="none",
-            marker="*",
-            ms=11,
-            color=SIM_COLOR,
-            mec="black",
-            mew=0.5,
-            label="simulator data",
+        *(
+            Line2D(
+                [], [], ls="none", marker="*", ms=11, color=color, mec="black", mew=0.5, label=label
+            )
+            for color, label in ((REAL_COLOR, "robot data"), (SIM_COLOR, "simulator data"))
         ),
         Line2D(
             [],

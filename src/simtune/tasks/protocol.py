@@ -19,13 +19,24 @@ The generic trial runner (:func:`simtune.experiments.trials.run_trial`) needs no
 
 from __future__ import annotations
 
-from typing import Protocol, runtime_checkable
+from typing import Any, Protocol, get_args, runtime_checkable
 
 import numpy as np
 
 from simtune.errors import ShapeError
 
 DIRECTIONS = ("maximize", "minimize")
+
+
+def check_choice(value: object, choices: Any, name: str) -> Any:
+    """Return `value` after checking that it is one of the `Literal` type `choices`.
+
+    Raises:
+        ValueError: For any other value, naming `name` and the choices.
+    """
+    if value not in get_args(choices):
+        raise ValueError(f"{name} must be one of {get_args(choices)}, got {value!r}")
+    return value
 
 
 @runtime_checkable

@@ -12,13 +12,14 @@ Notation:
 
 from __future__ import annotations
 
-from typing import Literal, get_args
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
 from simtune.tasks.pendulum.policy import OMEGA
+from simtune.tasks.protocol import check_choice
 
 __all__ = [
     "FALL_PENALTY",
@@ -55,9 +56,7 @@ def check_cost_form(form: object) -> CostForm:
     Raises:
         ValueError: For any other value.
     """
-    if form not in get_args(CostForm):
-        raise ValueError(f"cost must be one of {get_args(CostForm)}, got {form!r}")
-    return form  # type: ignore[return-value]
+    return check_choice(form, CostForm, "cost")
 
 
 def reference_trajectory(times: Array) -> Array:

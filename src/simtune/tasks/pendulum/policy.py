@@ -14,12 +14,13 @@ folded in) does not depend on θ, so it is built once per form and a = M w.
 from __future__ import annotations
 
 import functools
-from typing import Literal, get_args
+from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
+from simtune.tasks.protocol import check_choice
 
 __all__ = [
     "EPISODE_LENGTH",
@@ -100,9 +101,7 @@ def check_dmp_form(form: object) -> DmpForm:
     Raises:
         ValueError: For any other value.
     """
-    if form not in get_args(DmpForm):
-        raise ValueError(f"dmp must be one of {get_args(DmpForm)}, got {form!r}")
-    return form  # type: ignore[return-value]
+    return check_choice(form, DmpForm, "dmp")
 
 
 def time_grid() -> Array:

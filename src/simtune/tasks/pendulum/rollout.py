@@ -19,7 +19,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Literal, get_args, overload
+from typing import Literal, overload
 
 import numpy as np
 import numpy.typing as npt
@@ -49,6 +49,7 @@ from simtune.tasks.pendulum.policy import (
     time_grid,
 )
 from simtune.tasks.pendulum.worlds import PendulumWorld, WorldName, resolve_world
+from simtune.tasks.protocol import check_choice
 
 __all__ = ["ModelKind", "Rollout", "SeedLike", "rollout", "rollout_cost"]
 
@@ -243,8 +244,7 @@ def _simulate(
     """The closed-loop simulation behind :func:`rollout` and :func:`rollout_cost` (one kernel)."""
     check_dmp_form(dmp)
     check_cost_form(cost)
-    if model not in get_args(ModelKind):
-        raise ValueError(f"model must be one of {get_args(ModelKind)}, got {model!r}")
+    check_choice(model, ModelKind, "model")
     size = weights.shape[0]
     shape = (size, N_STEPS, 2) if record else (0, 0, 2)
     trace = np.empty((len(TRACE_FIELDS), *shape))

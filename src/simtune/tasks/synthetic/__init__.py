@@ -1,6 +1,6 @@
 """Within-model synthetic benchmark: GP-sample objectives with a biased simulator.
 
-The paper's synthetic experiments (Section "Synthetic experiments", spec §7) tune 100 objectives
+The paper's synthetic experiments (Section "Synthetic experiments") tune 100 objectives
 per dimension in ``d ∈ {4, 8, 12, 20, 32, 52}``. Each objective is the posterior mean of a GP
 conditioned on a prior sample at 1000 Sobol points; its simulator adds an independent, smaller
 GP "gap". ``mode="reference"`` reproduces the published generator, ``mode="corrected"`` the

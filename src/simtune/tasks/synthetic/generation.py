@@ -1,4 +1,4 @@
-"""Seeded generation of within-model objectives (spec §7.1-7.5).
+"""Seeded generation of within-model objectives (docs/synthetic.md, "Generation").
 
 Notation (see :mod:`simtune.tasks.synthetic.kernel`):
     K₁        unit-outputscale kernel matrix at the Sobol points, `N x N`
@@ -19,7 +19,6 @@ from __future__ import annotations
 import functools
 import logging
 import math
-import operator
 from dataclasses import dataclass, replace
 from enum import IntEnum
 
@@ -30,7 +29,11 @@ import scipy.optimize
 import torch
 
 from simtune.tasks.synthetic.kernel import KernelExpansion, prior_cholesky, unit_kernel_matrix
-from simtune.tasks.synthetic.lengthscales import check_dimension, sample_lengthscales
+from simtune.tasks.synthetic.lengthscales import (
+    check_count,
+    check_dimension,
+    sample_lengthscales,
+)
 from simtune.tasks.synthetic.objective import (
     GAP_OUTPUTSCALE,
     OUTPUTSCALE,
@@ -60,7 +63,7 @@ N_OPTIMIZER_STARTS: int = 15
 
 REFERENCE_SMOOTHING_NOISE: float = math.log(2.0) + 1e-4
 """gpytorch's default likelihood noise ``softplus(0) + 1e-4 ≈ 0.6932``, left in by the published
-generator's posterior mean (spec §7.3)."""
+generator's posterior mean (docs/deviations.md Y1)."""
 
 PRIOR_JITTER: float = 1e-6
 """Jitter added to ``K₁`` for the prior Cholesky (relative to the outputscale)."""
@@ -85,19 +88,6 @@ def _generator(seed: int, d: int, scope: int, index: int, stream: _Stream) -> np
     return np.random.default_rng(np.random.SeedSequence(seed, spawn_key=key))
 
 
-def _check_count(value: object, name: str, minimum: int) -> int:
-    """Return ``value`` as an ``int`` after checking that it is an integer ``>= minimum``."""
-    if isinstance(value, bool):
-        raise TypeError(f"{name} must be an integer, got {value!r}")
-    try:
-        number = operator.index(value)
-    except TypeError:
-        raise TypeError(f"{name} must be an integer, got {value!r}") from None
-    if number < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {number}")
-    return number
-
-
 @functools.lru_cache(maxsize=16)
 def _cached_sobol(d: int, n: int) -> Array:
     engine = torch.quasirandom.SobolEngine(d, scramble=False)
@@ -116,7 +106,7 @@ def sobol_points(d: int, n: int = N_POINTS) -> Array:
     Returns:
         Read-only points, `n x d`, float64.
     """
-    return _cached_sobol(check_dimension(d), _check_count(n, "n", 1))
+    return _cached_sobol(check_dimension(d), check_count(n, "n", 1))
 
 
 @dataclass(frozen=True)
@@ -237,7 +227,7 @@ def _optimum(
     mode: Mode,
     rng: np.random.Generator,
 ) -> tuple[float, Array]:
-    """``f_max`` and the best point found (spec §7.5; corrected variant in docs/synthetic.md).
+    """``f_max`` and the best point found (docs/deviations.md Y4; docs/synthetic.md has both).
 
     Reference: L-BFGS-B from the ``N_OPTIMIZER_STARTS`` support points with the *smallest* prior
     values, ``f_max = max(best end value, max y)``. Corrected: starts at the largest ``f(X)`` plus
@@ -380,8 +370,8 @@ def make_objective(
         ValueError: If one is out of range or ``mode`` is unknown.
     """
     d = check_dimension(d)
-    index = _check_count(index, "index", 0)
-    seed = _check_count(seed, "seed", 0)
+    index = check_count(index, "index", 0)
+    seed = check_count(seed, "seed", 0)
     return _build(_family(d, seed, check_mode(mode), bool(two_source)), index)
 
 
@@ -410,7 +400,7 @@ def make_objectives(
         ValueError: If one is out of range or ``mode`` is unknown.
     """
     d = check_dimension(d)
-    n_functions = _check_count(n_functions, "n_functions", 1)
-    seed = _check_count(seed, "seed", 0)
+    n_functions = check_count(n_functions, "n_functions", 1)
+    seed = check_count(seed, "seed", 0)
     family = _family(d, seed, check_mode(mode), bool(two_source))
     return [_build(family, index) for index in range(n_functions)]

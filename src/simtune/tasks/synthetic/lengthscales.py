@@ -1,4 +1,4 @@
-"""Lengthscale distribution of the within-model benchmark (spec §7.1).
+"""Lengthscale distribution of the within-model benchmark (docs/synthetic.md, "Generation").
 
 Notation:
     d         dimension of the domain ``[0, 1]^d``
@@ -52,15 +52,25 @@ def check_dimension(d: object) -> int:
         TypeError: If ``d`` is not an integer (``bool`` included).
         ValueError: If ``d < 1``.
     """
-    if isinstance(d, bool):
-        raise TypeError(f"dimension must be an integer, got {d!r}")
+    return check_count(d, "dimension", 1)
+
+
+def check_count(value: object, name: str, minimum: int) -> int:
+    """Return ``value`` as an ``int`` after checking that it is an integer ``>= minimum``.
+
+    Raises:
+        TypeError: If ``value`` is not an integer (``bool`` included), naming ``name``.
+        ValueError: If ``value < minimum``.
+    """
+    if isinstance(value, bool):
+        raise TypeError(f"{name} must be an integer, got {value!r}")
     try:
-        value = operator.index(d)
+        number = operator.index(value)
     except TypeError:
-        raise TypeError(f"dimension must be an integer, got {d!r}") from None
-    if value < 1:
-        raise ValueError(f"dimension must be >= 1, got {value}")
-    return value
+        raise TypeError(f"{name} must be an integer, got {value!r}") from None
+    if number < minimum:
+        raise ValueError(f"{name} must be >= {minimum}, got {number}")
+    return number
 
 
 def mean_distance(n: int) -> float:
@@ -79,7 +89,7 @@ def mean_distance(n: int) -> float:
 
 
 def mean_lengthscale(d: int) -> float:
-    """Lengthscale scale ``l(d)`` of the benchmark (spec §7.1 table: ``l(4) = 0.1459``).
+    """Lengthscale scale ``l(d)`` of the benchmark (docs/synthetic.md table: ``l(4) = 0.1459``).
 
     ``l(d) = 0.1·δ(d)/δ(2)``
 

@@ -18,6 +18,7 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
+from simtune.tasks.protocol import check_choice
 from simtune.tasks.synthetic.kernel import KernelExpansion
 from simtune.tasks.synthetic.lengthscales import check_dimension
 
@@ -53,9 +54,7 @@ def check_mode(mode: object) -> Mode:
     Raises:
         ValueError: For any other value.
     """
-    if mode not in get_args(Mode):
-        raise ValueError(f"mode must be one of {get_args(Mode)}, got {mode!r}")
-    return mode  # type: ignore[return-value]
+    return check_choice(mode, Mode, "mode")
 
 
 def _frozen(value: object, shape: tuple[int, ...], name: str) -> Array:
@@ -175,11 +174,6 @@ class SyntheticObjective:
             set_(self, "_sim", (f, gap))
 
     @property
-    def n_points(self) -> int:
-        """Number of support points ``N``."""
-        return self.points.shape[0]
-
-    @property
     def two_source(self) -> bool:
         """Whether the objective has a gap, i.e. a simulator source."""
         return self._gap is not None
@@ -295,7 +289,7 @@ class SyntheticObjective:
         raise ValueError(f"source must be one of {get_args(Source)}, got {source!r}")
 
     def observe(self, theta: ThetaLike, source: Source, rng: np.random.Generator) -> float | Array:
-        """Noisy observation of an information source (spec §7.3).
+        """Noisy observation of an information source (docs/synthetic.md, "Generation", step 5).
 
         ``y = value(θ, source) + ε``, ``ε ~ N(0, noise_std²)`` independently per point
 
@@ -319,7 +313,7 @@ class SyntheticObjective:
         return clean + self.noise_std * rng.standard_normal(clean.shape[0])
 
     def solution_accuracy(self, value: npt.ArrayLike) -> float | Array:
-        """Solution accuracy of noiseless real values (paper Section "Results", spec §7.6).
+        """Solution accuracy of noiseless real values (paper, "Results"; docs/deviations.md Y5).
 
         Reference: ``SA = value/f_max`` (no rescaling, may be < 0, and may be unreachable or
         exceed 1 because of the published ``f_max``). Corrected:
