@@ -51,6 +51,16 @@ def _check_points(x: Any, dim: int | None, name: str) -> Tensor:
     return x
 
 
+def _check_values(y: Any, count: int, name: str) -> Tensor:
+    """`y` as a float64 vector of `count` finite values (the targets of `count` inputs)."""
+    y = as_float64(y).reshape(-1)
+    if y.numel() != count:
+        raise ShapeError(f"{name} has {y.numel()} values for {count} inputs")
+    if not bool(torch.all(torch.isfinite(y))):
+        raise ValueError(f"{name} contains non-finite values: {y.tolist()}")
+    return y
+
+
 class MultiSourceDerivativeGP:
     """Exact float64 GP over (θ, source) with gradient posteriors for the target source.
 
@@ -84,11 +94,7 @@ class MultiSourceDerivativeGP:
         self.mean = float(mean)
         self.target = int(target)
         x = _check_points(train_X, kernel.dim, "train_X") if _size(train_X) else _empty(kernel.dim)
-        y = as_float64(train_Y).reshape(-1)
-        if y.numel() != x.shape[0]:
-            raise ShapeError(f"train_Y has {y.numel()} values for {x.shape[0]} inputs")
-        if not bool(torch.all(torch.isfinite(y))):
-            raise ValueError(f"train_Y contains non-finite values: {y.tolist()}")
+        y = _check_values(train_Y, x.shape[0], "train_Y")
         if train_source is None:
             s = torch.full((x.shape[0],), self.target, dtype=torch.long)
         else:
@@ -341,11 +347,7 @@ class MultiSourceDerivativeGP:
     def condition(self, new_X: Any, new_Y: Any, new_source: Any = None) -> MultiSourceDerivativeGP:
         """Model with the observations appended, by a block extension of the Cholesky factor."""
         x_new = _check_points(new_X, self.dim, "new_X")
-        y_new = as_float64(new_Y).reshape(-1)
-        if y_new.numel() != x_new.shape[0]:
-            raise ShapeError(f"new_Y has {y_new.numel()} values for {x_new.shape[0]} inputs")
-        if not bool(torch.all(torch.isfinite(y_new))):
-            raise ValueError(f"new_Y contains non-finite values: {y_new.tolist()}")
+        y_new = _check_values(new_Y, x_new.shape[0], "new_Y")
         if new_source is None:
             s_new = torch.full((x_new.shape[0],), self.target, dtype=torch.long)
         else:

@@ -221,11 +221,7 @@ class SyntheticObjective:
 
         ``gap(θ) = k_gap(θ, X)·α_gap``
 
-        Args:
-            theta: One point, `d`, or a batch, `P x d`.
-
-        Returns:
-            ``float`` for one point, else `P` float64.
+        Takes and returns what :meth:`f` does.
 
         Raises:
             ValueError: If the objective has no simulator (``two_source=False``).
@@ -240,11 +236,7 @@ class SyntheticObjective:
 
         ``sim(θ) = f(θ) + gap(θ)``
 
-        Args:
-            theta: One point, `d`, or a batch, `P x d`.
-
-        Returns:
-            ``float`` for one point, else `P` float64.
+        Takes and returns what :meth:`f` does.
 
         Raises:
             ValueError: If the objective has no simulator (``two_source=False``).
