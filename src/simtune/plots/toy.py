@@ -165,17 +165,29 @@ def _theta_star(ax: Axes, theta_star: float, *, cross: bool) -> None:
         )
 
 
+def _truth_and_posterior(
+    ax: Axes,
+    grid: np.ndarray,
+    ylim: tuple[float, float],
+    curves: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    **sim_style: float,
+) -> None:
+    """The robot's and the simulator's curve, the posterior mean (dashed) and its ± 1 std band
+    on [0, 1] x `ylim`; `curves` = (robot, simulator, mean, std)."""
+    real, sim, mean, std = curves
+    ax.set_xlim(0.0, 1.0)
+    ax.set_ylim(*ylim)
+    ax.plot(grid, real, color=REAL_COLOR, lw=1.5)
+    ax.plot(grid, sim, color=SIM_COLOR, ls="-.", **sim_style)
+    ax.plot(grid, mean, color=REAL_COLOR, lw=1.5, ls="--")
+    ax.fill_between(grid, mean - std, mean + std, color=REAL_COLOR, alpha=0.2, lw=0)
+
+
 def _function_axes(ax: Axes, state: ModelState) -> None:
     curves = state.curves
     grid = curves.theta
-    ax.set_xlim(0.0, 1.0)
-    ax.set_ylim(-1.9, 1.9)
-    ax.plot(grid, objective(grid), color=REAL_COLOR, lw=1.5)
-    ax.plot(grid, simulator(grid), color=SIM_COLOR, lw=1.5, ls="-.")
-    ax.plot(grid, curves.mean, color=REAL_COLOR, lw=1.5, ls="--")
-    ax.fill_between(
-        grid, curves.mean - curves.std, curves.mean + curves.std, color=REAL_COLOR, alpha=0.2, lw=0
-    )
+    values = (objective(grid), simulator(grid), curves.mean, curves.std)
+    _truth_and_posterior(ax, grid, (-1.9, 1.9), values, lw=1.5)
     data = state.data
     for source, color in ((REAL, REAL_COLOR), (SIM, SIM_COLOR)):
         mask = data.source == source
@@ -195,19 +207,13 @@ def _function_axes(ax: Axes, state: ModelState) -> None:
 def _gradient_axes(ax: Axes, state: ModelState) -> None:
     curves = state.curves
     grid = curves.theta
-    ax.set_xlim(0.0, 1.0)
-    ax.set_ylim(-10.0, 10.0)
-    ax.plot(grid, objective_gradient(grid), color=REAL_COLOR, lw=1.5)
-    ax.plot(grid, simulator_gradient(grid), color=SIM_COLOR, lw=1.0, ls="-.", alpha=0.8)
-    ax.plot(grid, curves.gradient_mean, color=REAL_COLOR, lw=1.5, ls="--")
-    ax.fill_between(
-        grid,
-        curves.gradient_mean - curves.gradient_std,
-        curves.gradient_mean + curves.gradient_std,
-        color=REAL_COLOR,
-        alpha=0.2,
-        lw=0,
+    values = (
+        objective_gradient(grid),
+        simulator_gradient(grid),
+        curves.gradient_mean,
+        curves.gradient_std,
     )
+    _truth_and_posterior(ax, grid, (-10.0, 10.0), values, lw=1.0, alpha=0.8)
     ax.text(
         0.03,
         0.04,
