@@ -22,7 +22,7 @@ from simtune.errors import (
 if TYPE_CHECKING:
     from simtune.acquisition import GradientInformation, gradient_information
     from simtune.hci import CommitmentRule, improvement_probability, lipschitz_heuristic
-    from simtune.loop import Evaluation, Result, optimize
+    from simtune.loop import Evaluation, Result
     from simtune.models import DerivativeGP, MultiSourceDerivativeGP, SEKernel
     from simtune.models.prior import Prior, PriorWarning, fit_prior
     from simtune.optimizers import (
@@ -36,6 +36,7 @@ if TYPE_CHECKING:
         make_optimizer,
     )
     from simtune.storage import Study
+    from simtune.storage.run import optimize
 
 __version__ = "0.1.0"
 
@@ -85,7 +86,7 @@ _LAZY = {
     "lipschitz_heuristic": "simtune.hci",
     "Evaluation": "simtune.loop",
     "Result": "simtune.loop",
-    "optimize": "simtune.loop",
+    "optimize": "simtune.storage.run",  # in memory, or stored with storage=/study=
     "DerivativeGP": "simtune.models",
     "MultiSourceDerivativeGP": "simtune.models",
     "SEKernel": "simtune.models",

@@ -1,29 +1,53 @@
 """The optimization loop: ask → evaluate → tell, counting only real evaluations.
 
-This is the only library code that calls an information source. The run stops exactly at
-`budget` real evaluations (never overshooting); simulator evaluations are free but bounded by
-`max_sim_evaluations` when given.
+This is the only library code that calls an information source. It drives anything that
+implements the :class:`AskTell` protocol: an :class:`~simtune.optimizers.base.Optimizer` in
+memory (:func:`optimize`), or a stored study (`simtune.storage.Study.optimize`, which records
+every ask, tell and failure). Each source receives the query as :func:`simtune.sources.call_source`
+says: a :class:`~simtune.sources.Source` gets the whole `Query`, a plain callable gets θ.
+
+The run stops exactly at `budget` real evaluations (never overshooting); simulator evaluations
+are free but bounded by `max_sim_evaluations` when given. A failed evaluation is handled by the
+run's :class:`RetryPolicy`: recorded with the driver's `fail` (or not), and evaluated again in
+place up to `retries` times in a row.
 """
 
 from __future__ import annotations
 
 import logging
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from itertools import pairwise
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from simtune.errors import EvaluationError
 from simtune.optimizers.base import Optimizer, Query
-from simtune.sources import InformationSource, check_value
+from simtune.sources import SourceLike, call_source, check_value
 
 logger = logging.getLogger(__name__)
 
-#: Anything callable as `theta -> value` (see :class:`simtune.sources.InformationSource`).
-Source = InformationSource
+
+@runtime_checkable
+class AskTell(Protocol):
+    """The ask/tell/fail protocol the loop drives: an `Optimizer` and a `Study` implement it.
+
+    `ask()` returns the pending query (the same one until it is told or failed); `tell` reports
+    its value (and, optionally, the θ actually run); `fail` records that it could not be
+    evaluated, after which `ask()` re-issues the same point under a new id. `theta` is the
+    current best guess θ*.
+    """
+
+    @property
+    def theta(self) -> np.ndarray: ...
+
+    def ask(self) -> Query: ...
+
+    def tell(self, query: Query | int, value: float, *, theta: Any = None) -> object: ...
+
+    def fail(self, query: Query | int, reason: str = "") -> object: ...
 
 
 @dataclass(frozen=True, eq=False)
@@ -101,16 +125,60 @@ class Result:
         return max(real, key=lambda e: sign * e.value)
 
 
+def check_budget(budget: Any) -> int:
+    """`budget` (real evaluations of a run) as a non-negative int, or a ValueError."""
+    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
+        raise ValueError(f"budget must be a non-negative integer, got {budget!r}")
+    return budget
+
+
+def check_source_names(
+    needed: Sequence[str],
+    given: Iterable[str],
+    *,
+    owner: str,
+    what: str = "callable",
+    hint: str = "",
+) -> None:
+    """Refuse sources that `owner` queries but were not given, and given ones it never queries.
+
+    Args:
+        needed: every source the optimizer may ask for (`optimizer.sources`).
+        given: the names of the sources given.
+        owner: who queries them, for the message (an optimizer class, a study).
+        what: what a source is called in the message ("callable", "command").
+        hint: appended to the message on missing sources (how to give one).
+    """
+    given = list(given)
+    missing = [name for name in needed if name not in given]
+    if missing:
+        raise ValueError(
+            f"{owner} queries sources {missing} but no {what} was given for them "
+            f"(given: {sorted(given)})" + (f"; {hint}" if hint else "")
+        )
+    unused = [name for name in given if name not in needed]
+    if unused:
+        raise ValueError(
+            f"sources {unused} are not known to the optimizer {tuple(needed)} ({owner} never "
+            "queries them)"
+        )
+
+
 def resolve_sources(
     optimizer: Optimizer,
-    real: Source,
-    sim: Source | None = None,
-    sims: Mapping[str, Source | tuple[Source, float]] | None = None,
-) -> dict[str, Source]:
-    """Map every source the optimizer may ask for to a callable, checking names and costs."""
+    real: SourceLike,
+    sim: SourceLike | None = None,
+    sims: Mapping[str, SourceLike | tuple[SourceLike, float]] | None = None,
+    *,
+    owner: str | None = None,
+) -> dict[str, SourceLike]:
+    """Map every source the optimizer may ask for to a source, checking names and costs.
+
+    `owner` names the optimizer in messages (default: its class name).
+    """
     if sim is not None and sims is not None:
         raise ValueError("give either sim= or sims=, not both")
-    given: dict[str, Source] = {"real": real}
+    given: dict[str, SourceLike] = {"real": real}
     costs: dict[str, float] = {}
     if sim is not None:
         given["sim"] = sim
@@ -119,15 +187,9 @@ def resolve_sources(
             given[name], costs[name] = entry[0], float(entry[1])
         else:
             given[name] = entry
-    missing = [name for name in optimizer.sources if name not in given]
-    if missing:
-        raise ValueError(
-            f"{type(optimizer).__name__} queries sources {missing} but no callable was given "
-            f"for them (given: {sorted(given)})"
-        )
-    unused = [name for name in given if name not in optimizer.sources]
-    if unused:
-        raise ValueError(f"sources {unused} are not known to the optimizer {optimizer.sources}")
+    check_source_names(
+        optimizer.sources, given, owner=owner if owner is not None else type(optimizer).__name__
+    )
     if costs:
         # The optimizer's order is fixed at construction; given costs must agree with it
         # (ties are fine).
@@ -142,151 +204,149 @@ def resolve_sources(
 
 def optimize(
     optimizer: Optimizer,
-    real: Source,
+    real: SourceLike,
     *,
-    sim: Source | None = None,
-    sims: Mapping[str, Source | tuple[Source, float]] | None = None,
+    sim: SourceLike | None = None,
+    sims: Mapping[str, SourceLike | tuple[SourceLike, float]] | None = None,
     budget: int,
     max_sim_evaluations: int | None = None,
-    storage: str | None = None,
-    study: str | None = None,
     callback: Callable[[Evaluation], None] | None = None,
     progress: bool = False,
 ) -> Result:
-    """Run `optimizer` until `budget` real evaluations have been told.
+    """Run `optimizer` in memory until `budget` real evaluations have been told.
 
-    Args:
-        optimizer: any simtune optimizer (ask/tell).
-        real: the robot (or its stand-in): `theta -> value`.
-        sim: a single simulator, for optimizers with one simulator named "sim".
-        sims: several simulators, {name: callable} or {name: (callable, cost)}.
-        budget: number of real evaluations (simulator evaluations are not counted).
-        max_sim_evaluations: optional cap on simulator evaluations; when the optimizer asks for
-            a simulator beyond it, the run stops early with `result.stop_reason` set.
-        storage: SQLite file to persist every ask and tell in (see :mod:`simtune.storage`).
-        study: study name inside `storage` (created, or resumed if it exists).
-        callback: called with each `Evaluation` after it is told.
-        progress: show a progress bar on stderr.
+    This is `simtune.optimize` without `storage`/`study` (with them, `simtune.optimize` runs
+    `simtune.storage.Study.optimize` on the stored study instead); the arguments are the same
+    (see `simtune.storage.run.optimize`).
 
     Raises:
         EvaluationError: a source raised or returned a non-finite value; the evaluations told
-            so far are in `error.result`.
+            so far are in `error.result`, and the failed query is still pending.
     """
-    if isinstance(budget, bool) or not isinstance(budget, int) or budget < 0:
-        raise ValueError(f"budget must be a non-negative integer, got {budget!r}")
+    check_budget(budget)
     sources = resolve_sources(optimizer, real, sim, sims)
-    if storage is not None or study is not None:
-        from simtune.storage.run import optimize_with_study
-
-        return optimize_with_study(
-            optimizer,
-            sources,
-            budget=budget,
-            storage=storage,
-            study=study,
-            max_sim_evaluations=max_sim_evaluations,
-            callback=callback,
-            progress=progress,
-        )
     result = Result(optimizer.theta, optimizer=optimizer)
     run_loop(
-        ask=optimizer.ask,
-        tell=optimizer.tell,
-        theta=lambda: optimizer.theta,
-        sources=sources,
-        result=result,
+        optimizer,
+        sources,
+        result,
         budget=budget,
         max_sim_evaluations=max_sim_evaluations,
         callback=callback,
         progress=progress,
+        failures=RetryPolicy(record=False),
     )
     return result
 
 
+@dataclass(frozen=True)
+class RetryPolicy:
+    """What the loop does when a source raises or returns an unusable value.
+
+    Attributes:
+        record: tell the driver `fail(query, reason)` (a study stores the failure and the
+            retry is the same point under a new id); without it the failed query stays
+            pending, and `ask()` gives it again.
+        retries: failures in a row that are evaluated again (the next `ask()`, in place)
+            before the loop stops with an `EvaluationError`.
+        on_failure: called with (query, reason, will_retry) after each failure.
+    """
+
+    record: bool = True
+    retries: int = 0
+    on_failure: Callable[[Query, str, bool], None] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        retries = self.retries
+        if isinstance(retries, bool) or not isinstance(retries, int) or retries < 0:
+            raise ValueError(f"retries must be a non-negative integer, got {retries!r}")
+
+
 def run_loop(
-    *,
-    ask: Callable[[], Query],
-    tell: Callable[[Query, float], None],
-    sources: Mapping[str, Source],
+    driver: AskTell,
+    sources: Mapping[str, SourceLike],
     result: Result,
+    *,
     budget: int,
-    max_sim_evaluations: int | None,
-    callback: Callable[[Evaluation], None] | None,
-    theta: Callable[[], np.ndarray],
+    max_sim_evaluations: int | None = None,
+    callback: Callable[[Evaluation], None] | None = None,
     progress: bool = False,
-    fail: Callable[[Query, str], Any] | None = None,
+    failures: RetryPolicy | None = None,
 ) -> None:
     """The ask/evaluate/tell loop shared by in-memory and stored runs.
 
-    `result` is extended in place. On return *and* on failure `result.theta` is set to
-    `theta()` (the partial result in `error.result` carries the current θ*), and the progress
-    bar over real evaluations (resumed at `result.n_real`) is closed.
+    Args:
+        driver: what is asked and told (an `Optimizer`, or a study behind its lease).
+        sources: {source name: source} for every source the driver asks for.
+        result: extended in place; its told evaluations count toward `budget`.
+        budget: real evaluations `result` holds when the loop ends.
+        max_sim_evaluations: optional cap on the simulator evaluations `result` holds.
+        callback: called with each `Evaluation` after it is told.
+        progress: a progress bar over real evaluations (resumed at `result.n_real`).
+        failures: how failed evaluations are recorded and retried (default: recorded with
+            `driver.fail`, not retried).
+
+    On return *and* on failure `result.theta` is set to `driver.theta` (the partial result in
+    `error.result` carries the current θ*), and the progress bar is closed.
     """
+    failures = RetryPolicy() if failures is None else failures
     bar = progress_bar(budget, progress, result.n_real)
+    n_real, n_sim, in_a_row = result.n_real, result.n_sim, 0
     try:
-        _loop(ask, tell, sources, result, budget, max_sim_evaluations, callback, bar, fail)
+        while n_real < budget:
+            query = driver.ask()
+            if query.source != "real" and max_sim_evaluations is not None:
+                if n_sim >= max_sim_evaluations:
+                    # The optimizer asks for a simulator next; without one it cannot go on.
+                    logger.warning(
+                        "stopping after %d of %d real evaluations: the optimizer asks for a "
+                        "simulator and max_sim_evaluations=%d is used up",
+                        n_real,
+                        budget,
+                        max_sim_evaluations,
+                    )
+                    result.stop_reason = "max_sim_evaluations"
+                    break
+            where = f"source {query.source!r} at query {query.id}"
+            try:
+                value = check_value(call_source(sources[query.source], query), where)
+            except Exception as error:
+                reason = f"{type(error).__name__}: {error}"
+                if failures.record:
+                    driver.fail(query, reason)
+                in_a_row += 1
+                retry = in_a_row <= failures.retries
+                if failures.on_failure is not None:
+                    failures.on_failure(query, reason, retry)
+                if retry:
+                    continue
+                wrapped = (
+                    error
+                    if isinstance(error, EvaluationError)
+                    else EvaluationError(f"{where} raised {reason}")
+                )
+                wrapped.result = result  # type: ignore[attr-defined]
+                raise wrapped from error
+            driver.tell(query, value)
+            in_a_row = 0
+            evaluation = Evaluation(
+                query.id, query.theta, query.source, value, query.update, query.role
+            )
+            result.history.append(evaluation)
+            if query.source == "real":
+                n_real += 1
+                if bar is not None:
+                    bar.update(1)
+            else:
+                n_sim += 1
+            if bar is not None:
+                bar.set_postfix(sim=n_sim, update=query.update, refresh=False)
+            if callback is not None:
+                callback(evaluation)
     finally:
-        result.theta = theta()
+        result.theta = driver.theta
         if bar is not None:
             bar.close()
-
-
-def _loop(
-    ask: Callable[[], Query],
-    tell: Callable[[Query, float], None],
-    sources: Mapping[str, Source],
-    result: Result,
-    budget: int,
-    max_sim_evaluations: int | None,
-    callback: Callable[[Evaluation], None] | None,
-    bar: Any,
-    fail: Callable[[Query, str], Any] | None,
-) -> None:
-    n_real = result.n_real
-    n_sim = result.n_sim
-    while n_real < budget:
-        query = ask()
-        if query.source != "real" and max_sim_evaluations is not None:
-            if n_sim >= max_sim_evaluations:
-                # The optimizer asks for a simulator next; without one it cannot go on.
-                logger.warning(
-                    "stopping after %d of %d real evaluations: the optimizer asks for a "
-                    "simulator and max_sim_evaluations=%d is used up",
-                    n_real,
-                    budget,
-                    max_sim_evaluations,
-                )
-                result.stop_reason = "max_sim_evaluations"
-                break
-        where = f"source {query.source!r} at query {query.id}"
-        try:
-            value = check_value(sources[query.source](query.theta), where)
-        except Exception as error:
-            reason = f"{type(error).__name__}: {error}"
-            if fail is not None:
-                fail(query, reason)
-            wrapped = (
-                error
-                if isinstance(error, EvaluationError)
-                else EvaluationError(f"{where} raised {reason}")
-            )
-            wrapped.result = result  # type: ignore[attr-defined]
-            raise wrapped from error
-        tell(query, value)
-        evaluation = Evaluation(
-            query.id, query.theta, query.source, value, query.update, query.role
-        )
-        result.history.append(evaluation)
-        if query.source == "real":
-            n_real += 1
-            if bar is not None:
-                bar.update(1)
-        else:
-            n_sim += 1
-        if bar is not None:
-            bar.set_postfix(sim=n_sim, update=query.update, refresh=False)
-        if callback is not None:
-            callback(evaluation)
 
 
 def progress_bar(total: int, enabled: bool, done: int = 0) -> Any:

@@ -1,9 +1,19 @@
-"""Information sources: anything that turns a parameter vector into a value.
+"""Information sources: anything that turns a query into a value.
 
-A source is a callable `theta -> float`. :class:`CommandSource` runs an external program (a
-robot script in any language): it writes the query as JSON to the program's stdin (and to a
-file whose path is in `$SIMTUNE_QUERY_FILE`), and reads the value from the last non-empty line
-of its stdout (either a bare number or a JSON object with a "value" key).
+The loop (:mod:`simtune.loop`) calls a source in one of two ways, decided by one rule
+(:func:`call_source`):
+
+* an object with an `evaluate` method (the :class:`Source` protocol) receives the whole
+  :class:`~simtune.optimizers.base.Query` (`id`, `theta`, `source`, `update`, `role`,
+  `attempt`): `source.evaluate(query)`;
+* anything else is a plain callable `theta -> value` (:class:`InformationSource`) and receives
+  `query.theta` only, as it always did.
+
+`QuerySource(f)` turns a function `f(query) -> value` into a :class:`Source`.
+:class:`CommandSource` runs an external program (a robot script in any language): it writes the
+query as JSON to the program's stdin (and to a file whose path is in `$SIMTUNE_QUERY_FILE`), and
+reads the value from the last non-empty line of its stdout (either a bare number or a JSON
+object with a "value" key).
 """
 
 from __future__ import annotations
@@ -21,17 +31,54 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import IO, Any, Protocol
+from typing import IO, TYPE_CHECKING, Any, Protocol, runtime_checkable
 
 import numpy as np
 
 from simtune.errors import EvaluationError
+
+if TYPE_CHECKING:
+    from simtune.optimizers.base import Query
 
 
 class InformationSource(Protocol):
     """A callable returning the (noisy) objective value at `theta`."""
 
     def __call__(self, theta: np.ndarray) -> float: ...
+
+
+@runtime_checkable
+class Source(Protocol):
+    """A source that receives the whole query: `evaluate(query) -> value`.
+
+    Use it when the evaluation depends on more than θ: the query id (to name a log file), the
+    role (an incumbent re-run), the update index, or the attempt after a failure.
+    """
+
+    def evaluate(self, query: Query) -> float: ...
+
+
+#: What the loop accepts as a source: a :class:`Source`, or a callable `theta -> value`.
+SourceLike = Source | InformationSource
+
+
+@dataclass(frozen=True)
+class QuerySource:
+    """A function `f(query) -> value` as a :class:`Source` (it receives the whole `Query`)."""
+
+    function: Callable[[Query], float]
+
+    def evaluate(self, query: Query) -> float:
+        return self.function(query)
+
+
+def call_source(source: SourceLike, query: Query) -> Any:
+    """Evaluate `query` with `source`: `source.evaluate(query)` if it has an `evaluate` method
+    (a :class:`Source`), else `source(query.theta)` (a plain callable of θ)."""
+    evaluate = getattr(source, "evaluate", None)
+    if callable(evaluate):
+        return evaluate(query)
+    return source(query.theta)  # type: ignore[operator]
 
 
 def check_value(value: Any, where: str) -> float:
@@ -109,6 +156,10 @@ class _Tail:
 class CommandSource:
     """Evaluate by running a shell command once per query.
 
+    The loop calls :meth:`evaluate`, so the command gets the whole query as JSON (`theta`, `id`,
+    `source`, `update`, `role`, `attempt`); calling the object with θ (and keywords) sends
+    `theta` and those keywords only.
+
     The command runs under a small guard process (:mod:`simtune._evaluator_guard`) in its own
     process group; the whole group is killed when the evaluation times out, when simtune is
     interrupted (SIGINT, SIGTERM, SIGHUP), when simtune dies (even by SIGKILL: the guard gets a
@@ -135,7 +186,14 @@ class CommandSource:
     def __post_init__(self) -> None:
         self.timeout = check_timeout(self.timeout)
 
+    def evaluate(self, query: Query, **context: Any) -> float:
+        """Run the command on `query`: the JSON holds `theta`, `id`, `source`, `update`,
+        `role`, `attempt`, then the keys of `context` (`study run` adds `study`)."""
+        fields = {key: value for key, value in query.to_dict().items() if key != "theta"}
+        return self(query.theta, **fields, **context)
+
     def __call__(self, theta: np.ndarray, **context: Any) -> float:
+        """Run the command on `theta`; the JSON holds `theta`, then the keys of `context`."""
         payload = {"theta": np.asarray(theta, dtype=float).tolist(), **context}
         text = json.dumps(payload)
         with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as handle:

@@ -586,20 +586,19 @@ def _storage(args: argparse.Namespace) -> Path:
 
 def _commands(args: argparse.Namespace, study: Any) -> dict[str, Any]:
     """The evaluator command of every source the study's optimizer queries."""
+    from simtune.loop import check_source_names
     from simtune.sources import CommandSource
 
     commands = {"real": args.real_cmd, **dict(args.source_cmd)}
     if args.sim_cmd is not None:
         commands["sim"] = args.sim_cmd
-    missing = [name for name in study.optimizer.sources if name not in commands]
-    if missing:
-        raise ValueError(
-            f"study {args.name!r} ({study.method}) also queries {missing}: pass --sim-cmd CMD "
-            "(or --source-cmd NAME CMD)"
-        )
-    unused = sorted(set(commands) - set(study.optimizer.sources))
-    if unused:
-        raise ValueError(f"study {args.name!r} never queries {unused}")
+    check_source_names(
+        study.optimizer.sources,
+        commands,
+        owner=f"study {args.name!r} ({study.method})",
+        what="command",
+        hint="pass --sim-cmd CMD (or --source-cmd NAME CMD)",
+    )
     return {name: CommandSource(cmd, timeout=args.timeout) for name, cmd in commands.items()}
 
 

@@ -1,4 +1,4 @@
-"""What a study accepts: names, budgets, and optimizers it can store and rebuild exactly."""
+"""What a study accepts: names, budgets, optimizers it can store and rebuild exactly, values."""
 
 from __future__ import annotations
 
@@ -10,8 +10,9 @@ from typing import Any
 
 import numpy as np
 
-from simtune.errors import InvalidValueError, OutOfBoundsError
-from simtune.optimizers.base import Optimizer
+from simtune.errors import EvaluationError, InvalidValueError, OutOfBoundsError
+from simtune.optimizers.base import Optimizer, Query
+from simtune.sources import QuerySource, Source, SourceLike, call_source, check_value
 from simtune.storage.errors import ConfigMismatchError
 from simtune.storage.records import StudyHeader, dumps
 
@@ -151,3 +152,23 @@ def check_magnitudes(query_id: int, value: float, theta: Any) -> None:
             f"{too_large.tolist()} ({array[too_large].tolist()}); such parameters overflow the "
             "model's float64 arithmetic. Nothing was written"
         )
+
+
+def check_range(value: float, where: str) -> float:
+    """`value`, or an `EvaluationError` (a stored failure) if a study could not use it."""
+    if abs(value) > MAX_ABS_VALUE:
+        raise EvaluationError(
+            f"{where} returned {value!r}, beyond the accepted range +-{MAX_ABS_VALUE:g} "
+            "(larger magnitudes overflow the model's float64 arithmetic; rescale the objective)"
+        )
+    return value
+
+
+def checked_source(source: SourceLike, name: str) -> Source:
+    """`source` returning only values a study accepts (others raise `EvaluationError`)."""
+    where = f"source {name!r}"
+
+    def evaluate(query: Query) -> float:
+        return check_range(check_value(call_source(source, query), where), where)
+
+    return QuerySource(evaluate)

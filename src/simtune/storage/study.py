@@ -6,6 +6,7 @@
     ...
     study = Study.load("robot.sqlite3", "pole-v1")   # any time later, in any process
     study.ask()                          # the query asked before a crash, unchanged
+    result = study.optimize(run_on_robot, sim=simulate)   # or let the study run the loop
 
 Every mutating operation is one `BEGIN IMMEDIATE` transaction that first catches up on the
 events other processes appended, then validates (`Optimizer.check_tell`/`check_fail`), then
@@ -20,15 +21,19 @@ from __future__ import annotations
 import json
 import logging
 import os
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from simtune import loop
 from simtune.errors import ReplayError, UnknownQueryError
+from simtune.loop import Evaluation, Result, RetryPolicy
 from simtune.optimizers.base import Optimizer, Query
+from simtune.sources import SourceLike
 from simtune.storage.checks import (
     check_budget,
     check_fresh,
@@ -36,6 +41,7 @@ from simtune.storage.checks import (
     check_matches,
     check_name,
     check_seed,
+    checked_source,
     describe,
     normalized,
 )
@@ -83,8 +89,10 @@ class Study(StudyView):
     """A named study in a simtune store (see the module docstring).
 
     Build one with :meth:`create`, :meth:`load`, :meth:`resume` or :meth:`create_or_resume`;
-    drive it with :meth:`ask`, :meth:`tell` and :meth:`fail`, never through the optimizer. The
-    read-only views (`trials`, `best`, `counts`, `pending`, ...) come from :class:`StudyView`.
+    drive it with :meth:`ask`, :meth:`tell` and :meth:`fail` (the :class:`simtune.loop.AskTell`
+    protocol an optimizer implements too), or let :meth:`optimize` run the loop; never drive
+    it through the optimizer. The read-only views (`trials`, `best`, `counts`, `pending`, ...)
+    come from :class:`StudyView`.
     """
 
     def __init__(self, connection: Connection, header: StudyHeader, optimizer: Optimizer):
@@ -346,6 +354,77 @@ class Study(StudyView):
         logger.info("study %r: query %d failed: %s", self.name, pending.id, reason)
         return self.trial(pending.id)
 
+    def optimize(
+        self,
+        real: SourceLike,
+        *,
+        sim: SourceLike | None = None,
+        sims: Mapping[str, SourceLike | tuple[SourceLike, float]] | None = None,
+        budget: int | None = None,
+        max_sim_evaluations: int | None = None,
+        callback: Callable[[Evaluation], None] | None = None,
+        progress: bool = False,
+        retries: int = 0,
+        on_failure: Callable[[Query, str, bool], None] | None = None,
+        lease: Lease | None = None,
+    ) -> Result:
+        """Evaluate the study's queries until it holds `budget` real evaluations, storing each.
+
+        The storing counterpart of :func:`simtune.loop.optimize` (same sources, same loop, so
+        the same queries): every ask, tell and failure is a committed event, the run holds the
+        study's runner lease, and the budget counts over the whole study, so a resumed run
+        stops at the same real evaluation. `result.history` holds the stored evaluations too.
+
+        Args:
+            real, sim, sims: the sources, as for :func:`simtune.loop.optimize`.
+            budget: real evaluations of the whole study; the stored budget is set to it if it
+                differs (default: the stored budget).
+            max_sim_evaluations: optional cap on simulator evaluations (whole study).
+            callback: called with each `Evaluation` after it is told.
+            progress: show a progress bar on stderr.
+            retries: failures in a row evaluated again (the same θ under a new id) before the
+                run stops; every failure is stored with its reason.
+            on_failure: called with (query, reason, will_retry) after each stored failure.
+            lease: this study's lease, when the caller already holds it (default: hold one
+                for the run).
+
+        Raises:
+            ValueError: no budget is given and the study has none.
+            StudyBusyError: another live runner holds the lease.
+            EvaluationError: `retries + 1` evaluations failed in a row; the evaluations told
+                so far are in `error.result`, and the next run retries the failed point.
+        """
+        if budget is None:
+            if self.budget is None:
+                raise ValueError(f"study {self.name!r} has no budget; set one before running it")
+            budget = self.budget
+        loop.check_budget(budget)
+        failures = RetryPolicy(record=True, retries=retries, on_failure=on_failure)
+        given = loop.resolve_sources(self._optimizer, real, sim, sims)
+        sources = {name: checked_source(source, name) for name, source in given.items()}
+        holding = nullcontext(lease) if lease is not None else self.lease()
+        with holding as held:
+            if self.budget != budget:
+                logger.info("study %r: budget %s -> %d", self.name, self.budget, budget)
+                self.set_budget(budget)
+            told = [t for t in self.trials if t.state == "told"]
+            history = [
+                Evaluation(t.id, t.theta_run, t.source, t.value, t.update, t.role)  # type: ignore[arg-type]
+                for t in told
+            ]
+            result = Result(self.theta, history=history, optimizer=self._optimizer)
+            loop.run_loop(
+                _Leased(self, held),
+                sources,
+                result,
+                budget=budget,
+                max_sim_evaluations=max_sim_evaluations,
+                callback=callback,
+                progress=progress,
+                failures=failures,
+            )
+        return result
+
     def set_budget(self, budget: int | None) -> None:
         """Change the number of real evaluations the study may use (None: unlimited)."""
         self._check_usable()
@@ -554,6 +633,27 @@ class Study(StudyView):
                 f"study {self.name!r} is out of step with {self.path} after an earlier error "
                 f"({self._broken}); load it again"
             )
+
+
+class _Leased:
+    """A study as :meth:`Study.optimize` drives it: each ask first checks the runner lease."""
+
+    def __init__(self, study: Study, lease: Lease) -> None:
+        self._study, self._lease = study, lease
+
+    @property
+    def theta(self) -> np.ndarray:
+        return self._study.theta
+
+    def ask(self) -> Query:
+        self._lease.check()
+        return self._study.ask()
+
+    def tell(self, query: Query | int, value: float, *, theta: Any = None) -> Trial:
+        return self._study.tell(query, value, theta=theta)
+
+    def fail(self, query: Query | int, reason: str = "") -> Trial:
+        return self._study.fail(query, reason)
 
 
 def _cause(error: BaseException) -> str:
