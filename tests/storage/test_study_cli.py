@@ -113,7 +113,34 @@ def test_status_list_export_and_report(tmp_path, capsys):
         while (query := study.ask()).update == 0:
             study.tell(query.id, evaluate(query))
     assert query.update == 1
-    assert _main_json(capsys, "status", "shci", "--storage", path)["policy_updates"] == 1
+    status = _main_json(capsys, "status", "shci", "--storage", path)
+    assert status["policy_updates"] == status["updates"] == 1
+    assert status["update_unit"] == "policy update"
+    assert "  policy updates 1\n" in _main(capsys, "status", "shci", "--storage", path)[1]
+
+
+def test_status_says_iterations_for_a_gp_baseline(tmp_path, capsys):
+    """A GP baseline's update index grows with every query: status must not call that a policy
+    update (a real EI-BO study, three told evaluations)."""
+    path = tmp_path / "s.sqlite3"
+    optimizer = simtune.make_optimizer(
+        "ei-bo",
+        x0=[0.5, 0.5],
+        bounds=([0.0, 0.0], [1.0, 1.0]),
+        lengthscale=0.3,
+        num_restarts=2,
+        raw_samples=16,
+        seed=0,
+    )
+    with Study.create(path, "ei", optimizer) as study:
+        for _ in range(3):
+            query = study.ask()
+            study.tell(query.id, -float(np.sum((query.theta - 0.3) ** 2)))
+    status = _main_json(capsys, "status", "ei", "--storage", path)
+    assert status["update_unit"] == "iteration" and status["updates"] == 3
+    assert status["policy_updates"] is None
+    text = _main(capsys, "status", "ei", "--storage", path)[1]
+    assert "  iterations     3\n" in text and "policy updates" not in text
 
 
 def test_cli_errors_are_one_line_with_a_specific_message(tmp_path, capsys):

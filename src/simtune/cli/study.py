@@ -231,7 +231,8 @@ def _status(args: argparse.Namespace) -> int:
     print(
         f"  evaluations    {_per_source(told)}; failed {_per_source(info['evaluations']['failed'])}"
     )
-    print(f"  policy updates {info['policy_updates']}")
+    unit = f"{info['update_unit']}s"
+    print(f"  {unit:<14} {info['updates']}")
     print(f"  theta*         {json.dumps(info['theta'])}")
     print(
         "  best value     " + ("-" if best is None else f"{best['value']!r} (query {best['id']})")

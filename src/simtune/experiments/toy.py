@@ -338,7 +338,7 @@ def multi_fidelity_queries(settings: ToySettings | None = None) -> MultiFidelity
 
 # ---------------------------------------------------------------------------- Fig. S-HCI-GIBO run
 @dataclass(frozen=True)
-class Event:
+class ToldEvaluation:
     """One told evaluation of the run: what was asked, and θ* before and after the tell.
 
     θ* changes inside a tell when that evaluation completed an update (its step was taken).
@@ -405,7 +405,7 @@ class Snapshot:
     information_sim: np.ndarray
     explained: float
     box: tuple[float, float]
-    next_query: Event | None
+    next_query: ToldEvaluation | None
 
     def best_gain(self, source: int) -> float:
         """Largest trace reduction Tr Σ'(D) − Tr Σ'(D ∪ {x}) of a grid candidate in the box.
@@ -423,7 +423,7 @@ class ShciGiboRun:
     """A 1-D S-HCI-GIBO run driven by ask/tell, with a snapshot after every tell."""
 
     settings: ToySettings
-    events: list[Event]
+    events: list[ToldEvaluation]
     updates: list[UpdateSummary]
     snapshots: list[Snapshot]
 
@@ -447,7 +447,7 @@ def _snapshot(
     model: MultiSourceDerivativeGP,
     theta_star: float,
     told: int,
-    next_event: Event | None,
+    next_event: ToldEvaluation | None,
     settings: ToySettings,
 ) -> Snapshot:
     """The state after `told` evaluations; `next_event` is the evaluation asked next."""
@@ -499,7 +499,7 @@ def shci_gibo_run(settings: ToySettings | None = None) -> ShciGiboRun:
         direction="maximize",
         seed=settings.seed,
     )
-    events: list[Event] = []
+    events: list[ToldEvaluation] = []
     states: list[tuple[MultiSourceDerivativeGP, float]] = []
     while True:
         query = optimizer.ask()
@@ -511,7 +511,7 @@ def shci_gibo_run(settings: ToySettings | None = None) -> ShciGiboRun:
         value = float(_observe(theta, source, settings.noise, rng)[0])
         optimizer.tell(query, value)
         events.append(
-            Event(
+            ToldEvaluation(
                 index=len(events),
                 theta=float(theta[0]),
                 source=query.source,

@@ -169,6 +169,9 @@ class Optimizer(ABC):
     """
 
     method: ClassVar[str] = ""
+    #: What `Query.update` counts: "policy update" (a step of θ*, after several queries: the
+    #: GIBO family, ARS) or "iteration" (one model fit and one query: the GP baselines).
+    update_unit: ClassVar[str] = "policy update"
     #: Sources this optimizer may ask for, besides "real".
     simulator_names: tuple[str, ...] = ()
 

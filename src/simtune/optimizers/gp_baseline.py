@@ -62,6 +62,7 @@ class GPBaseline(Optimizer):
         needs_bounds: whether the method is undefined without bounds.
     """
 
+    update_unit: ClassVar[str] = "iteration"
     SHARED_ARGUMENTS: ClassVar[tuple[str, ...]] = (
         "x0",
         "bounds",

@@ -22,11 +22,11 @@ from simtune.experiments.toy import (
     REAL,
     SIM,
     ConfidenceCase,
-    Event,
     ModelState,
     MultiFidelityResult,
     ShciGiboRun,
     Snapshot,
+    ToldEvaluation,
     ToySettings,
     confidence_cases,
     multi_fidelity_queries,
@@ -400,7 +400,7 @@ def plot_shci_gibo_run(run: ShciGiboRun) -> Figure:
     return figure
 
 
-def _event_text(event: Event) -> str:
+def _event_text(event: ToldEvaluation) -> str:
     if event.role == "incumbent":
         return f"robot evaluates θ* = {event.theta:.2f}"
     who = "robot" if event.source == "real" else "simulator"

@@ -112,7 +112,11 @@ def status(study: Study) -> dict[str, Any]:
         "budget": study.budget,
         "budget_left": study.budget_left,
         "evaluations": counts(study.trials),
-        "policy_updates": study.n_updates,
+        # What an update is depends on the method (Optimizer.update_unit); "policy_updates"
+        # is kept for the methods whose updates are policy updates (None for the others).
+        "updates": study.n_updates,
+        "update_unit": study.update_unit,
+        "policy_updates": study.n_updates if study.update_unit == "policy update" else None,
         "theta": study.theta.tolist(),
         "best": None
         if best is None

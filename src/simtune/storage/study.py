@@ -509,9 +509,15 @@ class Study(StudyView):
 
     @property
     def n_updates(self) -> int:
-        """Policy updates completed (the update index of the next query)."""
+        """Updates completed (the update index of the next query), in :attr:`update_unit`."""
         self._check_usable()
         return self._optimizer.ask().update
+
+    @property
+    def update_unit(self) -> str:
+        """What an update of this study's method is: "policy update" or "iteration"."""
+        self._check_usable()
+        return type(self._optimizer).update_unit
 
     # ------------------------------------------------------------------ internals
     @property

@@ -34,7 +34,7 @@ from simtune.tasks.synthetic.objective import (
     NOISE_STD,
     OUTPUTSCALE,
     Mode,
-    Source,
+    SourceName,
     SyntheticObjective,
     ThetaLike,
 )
@@ -49,7 +49,7 @@ __all__ = [
     "PRIOR_JITTER",
     "REFERENCE_SMOOTHING_NOISE",
     "Mode",
-    "Source",
+    "SourceName",
     "SyntheticObjective",
     "ThetaLike",
     "lengthscale_bounds",

@@ -27,7 +27,7 @@ __all__ = [
     "NOISE_STD",
     "OUTPUTSCALE",
     "Mode",
-    "Source",
+    "SourceName",
     "SyntheticObjective",
     "ThetaLike",
     "check_mode",
@@ -35,7 +35,7 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 Mode = Literal["reference", "corrected"]
-Source = Literal["real", "sim"]
+SourceName = Literal["real", "sim"]
 ThetaLike = npt.ArrayLike | torch.Tensor
 
 NOISE_STD: float = 0.1
@@ -261,7 +261,7 @@ class SyntheticObjective:
         _, gradients = self._f.value_and_gradient(batch)
         return gradients[0] if single else gradients
 
-    def value(self, theta: ThetaLike, source: Source = "real") -> float | Array:
+    def value(self, theta: ThetaLike, source: SourceName = "real") -> float | Array:
         """Noiseless value of an information source: ``f`` for ``"real"``, ``sim`` for ``"sim"``.
 
         Args:
@@ -278,9 +278,11 @@ class SyntheticObjective:
             return self.f(theta)
         if source == "sim":
             return self.sim(theta)
-        raise ValueError(f"source must be one of {get_args(Source)}, got {source!r}")
+        raise ValueError(f"source must be one of {get_args(SourceName)}, got {source!r}")
 
-    def observe(self, theta: ThetaLike, source: Source, rng: np.random.Generator) -> float | Array:
+    def observe(
+        self, theta: ThetaLike, source: SourceName, rng: np.random.Generator
+    ) -> float | Array:
         """Noisy observation of an information source (docs/synthetic.md, "Generation", step 5).
 
         ``y = value(θ, source) + ε``, ``ε ~ N(0, noise_std²)`` independently per point
