@@ -11,11 +11,11 @@ if TYPE_CHECKING:
     from simtune.optimizers.ars import ARS
     from simtune.optimizers.crbo import CRBO
     from simtune.optimizers.ei_bo import EIBO
-    from simtune.optimizers.gibo import GIBO, HCIGIBO, UpdateRecord
+    from simtune.optimizers.gibo import GIBO, HCIGIBO, GIBOConfig, HCIGIBOConfig, UpdateRecord
     from simtune.optimizers.les import LES
-    from simtune.optimizers.minucb import LAMinUCB, MinUCB
-    from simtune.optimizers.mpd import MPD
-    from simtune.optimizers.shci_gibo import SHCIGIBO, SimulatorPrior
+    from simtune.optimizers.minucb import LAMinUCB, LAMinUCBConfig, MinUCB, MinUCBConfig
+    from simtune.optimizers.mpd import MPD, MPDConfig
+    from simtune.optimizers.shci_gibo import SHCIGIBO, SHCIGIBOConfig, SimulatorPrior
     from simtune.optimizers.turbo import TuRBO
 
 # The optimizers import torch; the base (Optimizer, Query) does not, so the storage layer's
@@ -25,13 +25,19 @@ _LAZY = {
     "CRBO": "simtune.optimizers.crbo",
     "EIBO": "simtune.optimizers.ei_bo",
     "GIBO": "simtune.optimizers.gibo",
+    "GIBOConfig": "simtune.optimizers.gibo",
     "HCIGIBO": "simtune.optimizers.gibo",
+    "HCIGIBOConfig": "simtune.optimizers.gibo",
     "UpdateRecord": "simtune.optimizers.gibo",
     "LES": "simtune.optimizers.les",
     "MinUCB": "simtune.optimizers.minucb",
+    "MinUCBConfig": "simtune.optimizers.minucb",
     "LAMinUCB": "simtune.optimizers.minucb",
+    "LAMinUCBConfig": "simtune.optimizers.minucb",
     "MPD": "simtune.optimizers.mpd",
+    "MPDConfig": "simtune.optimizers.mpd",
     "SHCIGIBO": "simtune.optimizers.shci_gibo",
+    "SHCIGIBOConfig": "simtune.optimizers.shci_gibo",
     "SimulatorPrior": "simtune.optimizers.shci_gibo",
     "TuRBO": "simtune.optimizers.turbo",
 }
@@ -97,11 +103,17 @@ __all__ = [
     "METHODS",
     "MPD",
     "SHCIGIBO",
+    "GIBOConfig",
+    "HCIGIBOConfig",
     "LAMinUCB",
+    "LAMinUCBConfig",
+    "MPDConfig",
     "MinUCB",
+    "MinUCBConfig",
     "Observation",
     "Optimizer",
     "Query",
+    "SHCIGIBOConfig",
     "SimulatorPrior",
     "TuRBO",
     "UpdateRecord",

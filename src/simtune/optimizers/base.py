@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from collections.abc import Generator, Mapping
-from dataclasses import dataclass, field, replace
-from typing import Any, ClassVar
+from dataclasses import dataclass, field, fields, replace
+from typing import Any, ClassVar, Self
 
 import numpy as np
 
@@ -160,6 +160,45 @@ def arguments_of(scope: Mapping[str, Any], *, skip: tuple[str, ...] = ()) -> dic
     return {name: value for name, value in scope.items() if name not in dropped}
 
 
+def check_direction(direction: Any) -> None:
+    """Refuse a `direction` other than "maximize" or "minimize"."""
+    if direction not in DIRECTIONS:
+        raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
+
+
+def check_seed(seed: Any) -> None:
+    """Refuse a seed that is not a non-negative integer."""
+    if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
+        raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+
+
+@dataclass(frozen=True)
+class OptimizerConfig:
+    """Base of the per-method configurations: a frozen dataclass of the keyword arguments.
+
+    A subclass lists a method's keyword arguments (everything but `x0`) as fields, with the
+    constructor's defaults, and refuses invalid values in `__post_init__`, so a configuration
+    that exists is one the method accepts (up to checks that need `x0`, such as shapes).
+    """
+
+    def arguments(self) -> dict[str, Any]:
+        """The keyword arguments, by name in field order (what `config()` stores after x0)."""
+        return {f.name: getattr(self, f.name) for f in fields(self) if f.init}
+
+    @classmethod
+    def names(cls) -> tuple[str, ...]:
+        """The keyword arguments this configuration holds, in order."""
+        return tuple(f.name for f in fields(cls) if f.init)
+
+    @classmethod
+    def of(cls, arguments: Mapping[str, Any]) -> Self:
+        """The configuration of a constructor's `arguments` (its `locals()`), by field name."""
+        missing = [name for name in cls.names() if name not in arguments]
+        if missing:
+            raise TypeError(f"{cls.__name__} needs the arguments {missing}")
+        return cls(**{name: arguments[name] for name in cls.names()})
+
+
 class Optimizer(ABC):
     """Base class: validation, ids, the pending query, and the routine driver.
 
@@ -169,6 +208,8 @@ class Optimizer(ABC):
     """
 
     method: ClassVar[str] = ""
+    #: The method's configuration class (None: the method has none yet).
+    Config: ClassVar[type[OptimizerConfig] | None] = None
     #: Sources this optimizer may ask for, besides "real".
     simulator_names: tuple[str, ...] = ()
 
@@ -193,12 +234,10 @@ class Optimizer(ABC):
                     f"x0 = {self.x0[outside].tolist()}, lower = {lower[outside].tolist()}, "
                     f"upper = {upper[outside].tolist()}"
                 )
-        if direction not in DIRECTIONS:
-            raise ValueError(f"direction must be one of {DIRECTIONS}, got {direction!r}")
+        check_direction(direction)
         self.direction = direction
         self._sign = 1.0 if direction == "maximize" else -1.0
-        if isinstance(seed, bool) or not isinstance(seed, int | np.integer) or seed < 0:
-            raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
+        check_seed(seed)
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
         self._config = dict(config)

@@ -11,11 +11,13 @@ One policy update (`_update`):
 
 HCI-GIBO is GIBO with a :class:`~simtune.hci.CommitmentRule`; S-HCI-GIBO
 (:mod:`simtune.optimizers.shci_gibo`) adds simulators to the model and a source plan to step 3.
+Their settings are frozen dataclasses along the same line (`GIBOConfig` → `HCIGIBOConfig` →
+`SHCIGIBOConfig`); every constructor makes its configuration and builds from it (`_start`), so
+a hook that GIBO's setup calls reads the configuration, never state a subclass has yet to set.
 """
 
 from __future__ import annotations
 
-import inspect
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping
@@ -34,12 +36,14 @@ from simtune.models.kernels import DTYPE, SEKernel, as_float64
 from simtune.optimizers.base import (
     Observation,
     Optimizer,
+    OptimizerConfig,
     Query,
     Routine,
     StateError,
     _array,
     _integer,
-    arguments_of,
+    check_direction,
+    check_seed,
 )
 
 REAL = 0
@@ -110,6 +114,188 @@ def _record_from_state(state: Mapping[str, Any], dim: int) -> UpdateRecord:
     )
 
 
+@dataclass(frozen=True)
+class GIBOConfig(OptimizerConfig):
+    """The keyword arguments of :class:`GIBO` (see there), validated.
+
+    The values are kept as given (None: the default, which may depend on `x0` or on other
+    settings); checks that need `x0` (shapes, the prior design region) are the optimizer's.
+    """
+
+    #: The optimizer named in messages.
+    optimizer: ClassVar[str] = "GIBO"
+
+    lengthscale: Any = None
+    outputscale: float | None = None
+    noise: float | None = None
+    mean: float | str | None = None
+    bounds: Any = None
+    eta: float | Mapping[int, float] = 0.25
+    delta: float | None = None
+    max_queries_per_step: int | None = None
+    window: int | str | None = "auto"
+    normalize_step: bool = True
+    convention: str = "corrected"
+    direction: str = "maximize"
+    hyperparameters: str = "fixed"
+    hyperpriors: Mapping[str, Any] | None = None
+    num_restarts: int = 5
+    raw_samples: int = 64
+    seed: int = 0
+    evaluate_incumbent: bool | None = None
+    prior_design: int | None = None
+    prior_radius: Any = None
+
+    def __post_init__(self) -> None:
+        check_direction(self.direction)
+        check_seed(self.seed)
+        if self.convention not in CONVENTIONS:
+            raise ValueError(f"convention must be one of {CONVENTIONS}, got {self.convention!r}")
+        if self.hyperparameters not in ("fixed", "map", "simulator"):
+            raise ValueError(
+                "hyperparameters must be one of ('fixed', 'map', 'simulator'), "
+                f"got {self.hyperparameters!r}"
+            )
+        from_sim = self.hyperparameters == "simulator"
+        if self.mean_from_first and from_sim:
+            raise ValueError(
+                "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
+            )
+        if isinstance(self.mean, str) and not self.mean_from_first:
+            raise ValueError(f"mean must be a number or 'first', got {self.mean!r}")
+        if from_sim:
+            if self.prior_design is not None and int(self.prior_design) < 2:
+                raise ValueError(f"prior_design must be at least 2, got {self.prior_design}")
+        elif self.lengthscale is None:
+            raise TypeError(
+                f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
+                "fit it from the simulator)"
+            )
+        elif self.prior_design is not None or self.prior_radius is not None:
+            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
+        if self.mean is not None and not self.mean_from_first:
+            if not math.isfinite(float(self.mean)):
+                raise ValueError(f"mean must be finite, got {self.mean!r}")
+        if self.delta is not None and not (math.isfinite(self.delta) and self.delta > 0):
+            raise ValueError(f"delta must be a positive finite half-width, got {self.delta}")
+        if int(self.num_restarts) < 1 or int(self.raw_samples) < 1:
+            raise ValueError(
+                f"num_restarts and raw_samples must be >= 1, got {self.num_restarts} and "
+                f"{self.raw_samples}"
+            )
+        _eta_schedule(self.eta)
+        if self.max_queries_per_step is not None and int(self.max_queries_per_step) < 1:
+            raise ValueError(f"max_queries_per_step must be >= 1, got {self.max_queries_per_step}")
+        if self.window not in ("auto", None) and int(self.window) < 1:
+            raise ValueError(f"window must be a positive integer or None, got {self.window!r}")
+        if from_sim and self.hyperpriors is not None:
+            raise ValueError("hyperpriors apply to hyperparameters='map' only")
+        if not self.incumbent_evaluated and self.convention == "reference":
+            raise ValueError(
+                "convention='reference' evaluates theta* at every update (the published code); "
+                "evaluate_incumbent=False needs convention='corrected'"
+            )
+
+    @property
+    def mean_from_first(self) -> bool:
+        """Whether the prior mean is the first robot value (mean="first")."""
+        return isinstance(self.mean, str) and self.mean == "first"
+
+    @property
+    def incumbent_evaluated(self) -> bool:
+        """`evaluate_incumbent` with its default applied (GIBO: True)."""
+        return True if self.evaluate_incumbent is None else bool(self.evaluate_incumbent)
+
+
+@dataclass(frozen=True)
+class HCIGIBOConfig(GIBOConfig):
+    """The keyword arguments of :class:`HCIGIBO` (see there): GIBO's and the commitment's."""
+
+    optimizer: ClassVar[str] = "HCIGIBO"
+
+    alpha: float = 0.95
+    lipschitz: float | str = "heuristic"
+    commitment: str | None = None
+    risk: float | None = None
+    step_halvings: int | None = None
+    uncommitted: str | None = None
+    shorter_steps: str | None = None
+    max_free_updates: int | None = None
+
+    def __post_init__(self) -> None:
+        if self.max_free_updates is not None and int(self.max_free_updates) < 0:
+            raise ValueError(f"max_free_updates must be >= 0, got {self.max_free_updates}")
+        super().__post_init__()
+        self.commitment_rule()
+        reference = self.convention == "reference"
+        halvings = self.step_halvings
+        if halvings is None:
+            halvings = self.resolved_step_halvings
+        if int(halvings) < 0 or (reference and int(halvings) != 0):
+            raise ValueError(
+                f"step_halvings must be >= 0 (and 0 with convention='reference'), got {halvings}"
+            )
+        uncommitted = self.resolved_uncommitted
+        if uncommitted not in UNCOMMITTED or (reference and uncommitted != "step"):
+            raise ValueError(
+                f"uncommitted must be one of {UNCOMMITTED} ('step' with "
+                f"convention='reference'), got {uncommitted!r}"
+            )
+        if self.resolved_shorter_steps not in ("eager", "at-cap"):
+            raise ValueError(
+                f"shorter_steps must be 'eager' or 'at-cap', got {self.resolved_shorter_steps!r}"
+            )
+
+    @property
+    def _reference(self) -> bool:
+        return self.convention == "reference"
+
+    @property
+    def incumbent_evaluated(self) -> bool:
+        # Algorithms 1 and 2 evaluate no θ* (docs/deviations.md H10); the published code does.
+        if self.evaluate_incumbent is None:
+            return self._reference
+        return bool(self.evaluate_incumbent)
+
+    @property
+    def rule(self) -> str:
+        """The commitment rule (default: "heuristic" in the reference convention, else "exact")."""
+        if self.commitment is not None:
+            return self.commitment
+        return "heuristic" if self._reference else "exact"
+
+    def commitment_rule(self) -> CommitmentRule:
+        """The commitment rule these settings describe."""
+        return CommitmentRule(self.alpha, self.lipschitz, self.convention, self.rule, self.risk)  # type: ignore[arg-type]
+
+    @property
+    def resolved_step_halvings(self) -> int:
+        """`step_halvings` with its default (3 in the corrected convention, 0 in the reference)."""
+        if self.step_halvings is None:
+            return 0 if self._reference else 3
+        return int(self.step_halvings)
+
+    @property
+    def resolved_uncommitted(self) -> str:
+        """`uncommitted` with its default ("step" in the reference convention, else "best")."""
+        if self.uncommitted is None:
+            return "step" if self._reference else "best"
+        return self.uncommitted
+
+    @property
+    def resolved_shorter_steps(self) -> str:
+        """`shorter_steps` with its default ("eager" in the reference convention, else
+        "at-cap")."""
+        if self.shorter_steps is None:
+            return "eager" if self._reference else "at-cap"
+        return self.shorter_steps
+
+    @property
+    def resolved_max_free_updates(self) -> int:
+        """`max_free_updates` with its default (3)."""
+        return 3 if self.max_free_updates is None else int(self.max_free_updates)
+
+
 class GIBO(Optimizer):
     """Gradient Information with Bayesian Optimization (Müller et al. 2021), ask/tell.
 
@@ -151,9 +337,15 @@ class GIBO(Optimizer):
             published code; counted against the budget). False is allowed in the corrected
             convention only; None picks the default (GIBO: True; HCI-GIBO and S-HCI-GIBO: True
             in the reference convention, False in the corrected one).
+
+    The keyword arguments form a :class:`GIBOConfig` (each subclass has its own, `Config`),
+    validated when it is made; `GIBO.build(x0, GIBOConfig(...))` is `GIBO(x0, ...)`, and the
+    configuration is `settings`.
     """
 
     method = "gibo"
+    Config: ClassVar[type[GIBOConfig]] = GIBOConfig
+    settings: GIBOConfig
 
     def __init__(
         self,
@@ -179,101 +371,73 @@ class GIBO(Optimizer):
         evaluate_incumbent: bool | None = None,
         prior_design: int | None = None,
         prior_radius: Any = None,
-        **extra: Any,
     ) -> None:
-        config = arguments_of(locals(), skip=("extra",))
-        config.update(extra.pop("_config_extra", {}))
-        if extra:
-            raise TypeError(f"unexpected arguments for {type(self).__name__}: {sorted(extra)}")
-        super().__init__(x0=x0, bounds=bounds, direction=direction, seed=seed, config=config)
-        if convention not in CONVENTIONS:
-            raise ValueError(f"convention must be one of {CONVENTIONS}, got {convention!r}")
-        if hyperparameters not in ("fixed", "map", "simulator"):
-            raise ValueError(
-                "hyperparameters must be one of ('fixed', 'map', 'simulator'), "
-                f"got {hyperparameters!r}"
+        self._start(x0, self.Config.of(locals()))
+
+    @classmethod
+    def build(cls, x0: Any, config: GIBOConfig) -> GIBO:
+        """The optimizer of start point `x0` and configuration `config` (a `cls.Config`)."""
+        optimizer = cls.__new__(cls)
+        optimizer._start(x0, config)
+        return optimizer
+
+    def _start(self, x0: Any, config: GIBOConfig) -> None:
+        """Set the optimizer up from `config`; subclasses extend it (their state after GIBO's)."""
+        if type(config) is not self.Config:
+            raise TypeError(
+                f"{type(self).__name__} is built from a {self.Config.__name__}, "
+                f"got {type(config).__name__}"
             )
-        from_sim = hyperparameters == "simulator"
-        self._mean_from_first = mean == "first"
-        if self._mean_from_first and from_sim:
-            raise ValueError(
-                "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
-            )
-        if isinstance(mean, str) and not self._mean_from_first:
-            raise ValueError(f"mean must be a number or 'first', got {mean!r}")
+        #: The validated configuration (what `config()` stores, with `x0`).
+        self.settings = config
+        c = config
+        super().__init__(
+            x0=x0,
+            bounds=c.bounds,
+            direction=c.direction,
+            seed=c.seed,
+            config={"x0": x0, **c.arguments()},
+        )
+        from_sim = c.hyperparameters == "simulator"
+        self._mean_from_first = c.mean_from_first
         self._given = {
-            name: value
-            for name, value in (
-                ("lengthscale", lengthscale),
-                ("outputscale", outputscale),
-                ("noise", noise),
-                ("mean", mean),
-                ("delta", delta),
-            )
-            if value is not None and not (name == "mean" and self._mean_from_first)
+            name: getattr(c, name)
+            for name in ("lengthscale", "outputscale", "noise", "mean", "delta")
+            if getattr(c, name) is not None and not (name == "mean" and c.mean_from_first)
         }
         if from_sim:
-            self._setup_prior(prior_design, prior_radius)
-        elif lengthscale is None:
-            raise TypeError(
-                f"{type(self).__name__} needs lengthscale (or hyperparameters='simulator' to "
-                "fit it from the simulator)"
-            )
-        elif prior_design is not None or prior_radius is not None:
-            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
+            self._setup_prior(c.prior_design, c.prior_radius)
         # Placeholders until the simulator fit replaces them (hyperparameters="simulator").
-        lengthscale = 1.0 if lengthscale is None else lengthscale
-        outputscale = 1.0 if outputscale is None else outputscale
-        noise = 0.01 if noise is None else noise
-        mean = 0.0 if mean is None or self._mean_from_first else mean
-        if not math.isfinite(float(mean)):
-            raise ValueError(f"mean must be finite, got {mean!r}")
-        delta = 0.2 if delta is None else delta
-        if not (math.isfinite(delta) and delta > 0):
-            raise ValueError(f"delta must be a positive finite half-width, got {delta}")
-        if int(num_restarts) < 1 or int(raw_samples) < 1:
-            raise ValueError(
-                f"num_restarts and raw_samples must be >= 1, got {num_restarts} and {raw_samples}"
-            )
-        self.convention = convention
+        lengthscale = 1.0 if c.lengthscale is None else c.lengthscale
+        outputscale = 1.0 if c.outputscale is None else c.outputscale
+        noise = 0.01 if c.noise is None else c.noise
+        mean = 0.0 if c.mean is None or c.mean_from_first else c.mean
+        self.convention = c.convention
         self.kernel = SEKernel.create(lengthscale, outputscale, self.dim)
         self.noise = float(noise)
         self.prior_mean = float(mean)
-        self.eta_schedule = _eta_schedule(eta)
-        self.delta = float(delta)
+        self.eta_schedule = _eta_schedule(c.eta)
+        self.delta = 0.2 if c.delta is None else float(c.delta)
         self.max_queries_per_step = (
-            self.dim if max_queries_per_step is None else int(max_queries_per_step)
+            self.dim if c.max_queries_per_step is None else int(c.max_queries_per_step)
         )
-        if self.max_queries_per_step < 1:
-            raise ValueError(f"max_queries_per_step must be >= 1, got {max_queries_per_step}")
-        self.window = self._default_window() if window == "auto" else window
-        if self.window is not None and int(self.window) < 1:
-            raise ValueError(f"window must be a positive integer or None, got {window!r}")
-        self.normalize_step = bool(normalize_step)
-        self.hyperparameters = hyperparameters
-        if from_sim and hyperpriors is not None:
-            raise ValueError("hyperpriors apply to hyperparameters='map' only")
+        self.window = self._default_window() if c.window == "auto" else c.window
+        self.normalize_step = bool(c.normalize_step)
+        self.hyperparameters = c.hyperparameters
         self.hyperpriors = (
             None
             if from_sim
             else resolve_hyperpriors(
-                hyperparameters,
-                hyperpriors,
+                c.hyperparameters,
+                c.hyperpriors,
                 self.kernel.lengthscale.tolist(),
                 self.kernel.outputscale,
             )
         )
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
+        self.num_restarts = int(c.num_restarts)
+        self.raw_samples = int(c.raw_samples)
         self.commitment: CommitmentRule | None = None
-        if evaluate_incumbent is None:
-            evaluate_incumbent = self._default_evaluate_incumbent(convention)
-        if not evaluate_incumbent and convention == "reference":
-            raise ValueError(
-                "convention='reference' evaluates theta* at every update (the published code); "
-                "evaluate_incumbent=False needs convention='corrected'"
-            )
-        self.evaluate_incumbent = bool(evaluate_incumbent)
+        self.evaluate_incumbent = c.incumbent_evaluated
         self.step_halvings = 0
         self.uncommitted = "step"
         self.shorter_steps = "eager"
@@ -290,9 +454,6 @@ class GIBO(Optimizer):
         self.model = self._empty_model()
 
     # ------------------------------------------------------------------ configuration hooks
-    def _default_evaluate_incumbent(self, convention: str) -> bool:
-        return True
-
     def _max_free_updates(self) -> int:
         """Consecutive updates allowed without a real evaluation (then θ* is evaluated)."""
         return 0
@@ -834,6 +995,8 @@ class HCIGIBO(GIBO):
     """
 
     method = "hci-gibo"
+    Config = HCIGIBOConfig
+    settings: HCIGIBOConfig
 
     def __init__(
         self,
@@ -847,56 +1010,46 @@ class HCIGIBO(GIBO):
         uncommitted: str | None = None,
         shorter_steps: str | None = None,
         max_free_updates: int | None = None,
-        **kwargs: Any,
+        lengthscale: Any = None,
+        outputscale: float | None = None,
+        noise: float | None = None,
+        mean: float | str | None = None,
+        bounds: Any = None,
+        eta: float | Mapping[int, float] = 0.25,
+        delta: float | None = None,
+        max_queries_per_step: int | None = None,
+        window: int | str | None = "auto",
+        normalize_step: bool = True,
+        convention: str = "corrected",
+        direction: str = "maximize",
+        hyperparameters: str = "fixed",
+        hyperpriors: Mapping[str, Any] | None = None,
+        num_restarts: int = 5,
+        raw_samples: int = 64,
+        seed: int = 0,
+        evaluate_incumbent: bool | None = None,
+        prior_design: int | None = None,
+        prior_radius: Any = None,
     ) -> None:
-        extra = kwargs.pop("_config_extra", {})
-        own = {
-            "alpha": alpha,
-            "lipschitz": lipschitz,
-            "commitment": commitment,
-            "risk": risk,
-            "step_halvings": step_halvings,
-            "uncommitted": uncommitted,
-            "shorter_steps": shorter_steps,
-            "max_free_updates": max_free_updates,
-        }
-        self._free_cap = 3 if max_free_updates is None else int(max_free_updates)
-        if self._free_cap < 0:
-            raise ValueError(f"max_free_updates must be >= 0, got {max_free_updates}")
-        super().__init__(x0, **kwargs, _config_extra={**own, **extra})
+        self._start(x0, self.Config.of(locals()))
+
+    def _start(self, x0: Any, config: GIBOConfig) -> None:
+        super()._start(x0, config)
+        c = self.settings
+        self.commitment = c.commitment_rule()
+        self.step_halvings = c.resolved_step_halvings
+        self.uncommitted = c.resolved_uncommitted
+        self.shorter_steps = c.resolved_shorter_steps
         reference = self.convention == "reference"
-        rule = commitment if commitment is not None else ("heuristic" if reference else "exact")
-        self.commitment = CommitmentRule(alpha, lipschitz, self.convention, rule, risk)  # type: ignore[arg-type]
-        if step_halvings is None:
-            step_halvings = 0 if reference else 3
-        if int(step_halvings) < 0 or (reference and int(step_halvings) != 0):
-            raise ValueError(
-                f"step_halvings must be >= 0 (and 0 with convention='reference'), "
-                f"got {step_halvings}"
-            )
-        if uncommitted is None:
-            uncommitted = "step" if reference else "best"
-        if shorter_steps is None:
-            shorter_steps = "eager" if reference else "at-cap"
-        if uncommitted not in UNCOMMITTED or (reference and uncommitted != "step"):
-            raise ValueError(
-                f"uncommitted must be one of {UNCOMMITTED} ('step' with "
-                f"convention='reference'), got {uncommitted!r}"
-            )
-        if shorter_steps not in ("eager", "at-cap"):
-            raise ValueError(f"shorter_steps must be 'eager' or 'at-cap', got {shorter_steps!r}")
-        self.step_halvings = int(step_halvings)
-        self.uncommitted = uncommitted
-        self.shorter_steps = shorter_steps
         fitted = self.hyperparameters == "simulator"
-        if rule == "heuristic" and (reference or not self.normalize_step) and not fitted:
+        if c.rule == "heuristic" and (reference or not self.normalize_step) and not fitted:
             constant = self.commitment.lipschitz_constant(
                 self.kernel.lengthscale, self.kernel.outputscale
             )
             self.commitment.warn_if_infeasible(constant, max(self.eta_schedule.values()))
 
     def _max_free_updates(self) -> int:
-        return self._free_cap
+        return self.settings.resolved_max_free_updates
 
     #: What a configuration stored before the calibrated commitment (simtune 0.1.0 study files)
     #: meant by leaving these out: the published rule and update structure.
@@ -917,29 +1070,6 @@ class HCIGIBO(GIBO):
         if "commitment" not in config:
             config = {**cls.LEGACY_DEFAULTS, **config}
         return cls(**config)
-
-    def _default_evaluate_incumbent(self, convention: str) -> bool:
-        # Algorithms 1 and 2 evaluate no θ* (docs/deviations.md H10); the published code does.
-        return convention == "reference"
-
-
-def inherit_signature(cls: type, base: type) -> None:
-    """Show `base`'s keyword arguments in `cls.__init__`'s signature (help(), inspect, IDEs).
-
-    The subclasses forward them with **kwargs so that one implementation validates them.
-    """
-    own = inspect.signature(cls.__init__)
-    parameters = [p for p in own.parameters.values() if p.kind is not p.VAR_KEYWORD]
-    names = {p.name for p in parameters}
-    inherited = [
-        p
-        for p in inspect.signature(base.__init__).parameters.values()
-        if p.kind is p.KEYWORD_ONLY and p.name not in names
-    ]
-    cls.__init__.__signature__ = own.replace(parameters=parameters + inherited)  # type: ignore[attr-defined]
-
-
-inherit_signature(HCIGIBO, GIBO)
 
 
 def _eta_schedule(eta: float | Mapping[Any, float]) -> dict[int, float]:

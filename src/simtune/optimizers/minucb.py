@@ -19,14 +19,37 @@ expectation is unchanged): the query whose observation raises the best attainabl
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
 from simtune.acquisition.confidence import LookAheadBound, lower_bound
 from simtune.models.kernels import as_float64
-from simtune.optimizers.gibo import GIBO, Candidate, UpdateRecord, inherit_signature
+from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
+
+
+@dataclass(frozen=True)
+class MinUCBConfig(GIBOConfig):
+    """The keyword arguments of :class:`MinUCB` (see there): GIBO's and the bound's weight."""
+
+    optimizer: ClassVar[str] = "MinUCB"
+
+    beta: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not (np.isfinite(self.beta) and self.beta > 0):
+            raise ValueError(f"beta must be a positive finite weight, got {self.beta!r}")
+        super().__post_init__()
+
+
+@dataclass(frozen=True)
+class LAMinUCBConfig(MinUCBConfig):
+    """The keyword arguments of :class:`LAMinUCB`: MinUCB's."""
+
+    optimizer: ClassVar[str] = "LAMinUCB"
 
 
 class MinUCB(GIBO):
@@ -40,13 +63,40 @@ class MinUCB(GIBO):
     """
 
     method = "minucb"
+    Config = MinUCBConfig
+    settings: MinUCBConfig
 
-    def __init__(self, x0: Any, *, beta: float = 1.0, **kwargs: Any) -> None:
-        extra = kwargs.pop("_config_extra", {})
-        if not (np.isfinite(beta) and beta > 0):
-            raise ValueError(f"beta must be a positive finite weight, got {beta!r}")
-        super().__init__(x0, **kwargs, _config_extra={"beta": beta, **extra})
-        self.beta = float(beta)
+    def __init__(
+        self,
+        x0: Any,
+        *,
+        beta: float = 1.0,
+        lengthscale: Any = None,
+        outputscale: float | None = None,
+        noise: float | None = None,
+        mean: float | str | None = None,
+        bounds: Any = None,
+        eta: float | Mapping[int, float] = 0.25,
+        delta: float | None = None,
+        max_queries_per_step: int | None = None,
+        window: int | str | None = "auto",
+        normalize_step: bool = True,
+        convention: str = "corrected",
+        direction: str = "maximize",
+        hyperparameters: str = "fixed",
+        hyperpriors: Mapping[str, Any] | None = None,
+        num_restarts: int = 5,
+        raw_samples: int = 64,
+        seed: int = 0,
+        evaluate_incumbent: bool | None = None,
+        prior_design: int | None = None,
+        prior_radius: Any = None,
+    ) -> None:
+        self._start(x0, self.Config.of(locals()))
+
+    def _start(self, x0: Any, config: GIBOConfig) -> None:
+        super()._start(x0, config)
+        self.beta = float(self.settings.beta)
 
     def bound(self, candidates: torch.Tensor) -> torch.Tensor:
         """μ(x) − βσ(x) of the current model at the rows of `candidates`."""
@@ -70,6 +120,7 @@ class LAMinUCB(MinUCB):
     """
 
     method = "la-minucb"
+    Config = LAMinUCBConfig
 
     def _best_query(self, source: int) -> Candidate:
         lower, upper = self._box()
@@ -81,7 +132,3 @@ class LAMinUCB(MinUCB):
         )
         z = best.x[: self.dim].numpy()
         return Candidate(z, best.value, best.value - current)
-
-
-inherit_signature(MinUCB, GIBO)
-inherit_signature(LAMinUCB, GIBO)

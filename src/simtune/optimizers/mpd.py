@@ -16,12 +16,34 @@ step 0.01, at most 10 000 moves, fixed hyperparameters.
 
 from __future__ import annotations
 
-from typing import Any
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from simtune.acquisition.descent import ExpectedAscent, most_probable_ascent
-from simtune.optimizers.gibo import GIBO, UpdateRecord, inherit_signature
+from simtune.optimizers.gibo import GIBO, GIBOConfig, UpdateRecord
+
+
+@dataclass(frozen=True)
+class MPDConfig(GIBOConfig):
+    """The keyword arguments of :class:`MPD` (see there): GIBO's and the walk's."""
+
+    optimizer: ClassVar[str] = "MPD"
+
+    threshold: float = 0.65
+    walk_step: float = 0.01
+    max_walk_steps: int = 10_000
+
+    def __post_init__(self) -> None:
+        if not 0.5 <= self.threshold < 1:
+            raise ValueError(f"threshold must lie in [0.5, 1), got {self.threshold!r}")
+        if not (np.isfinite(self.walk_step) and self.walk_step > 0):
+            raise ValueError(f"walk_step must be a positive length, got {self.walk_step!r}")
+        if int(self.max_walk_steps) < 0:
+            raise ValueError(f"max_walk_steps must be >= 0, got {self.max_walk_steps!r}")
+        super().__post_init__()
 
 
 class MPD(GIBO):
@@ -41,6 +63,8 @@ class MPD(GIBO):
     """
 
     method = "mpd"
+    Config = MPDConfig
+    settings: MPDConfig
 
     def __init__(
         self,
@@ -49,20 +73,34 @@ class MPD(GIBO):
         threshold: float = 0.65,
         walk_step: float = 0.01,
         max_walk_steps: int = 10_000,
-        **kwargs: Any,
+        lengthscale: Any = None,
+        outputscale: float | None = None,
+        noise: float | None = None,
+        mean: float | str | None = None,
+        bounds: Any = None,
+        eta: float | Mapping[int, float] = 0.25,
+        delta: float | None = None,
+        max_queries_per_step: int | None = None,
+        window: int | str | None = "auto",
+        normalize_step: bool = True,
+        convention: str = "corrected",
+        direction: str = "maximize",
+        hyperparameters: str = "fixed",
+        hyperpriors: Mapping[str, Any] | None = None,
+        num_restarts: int = 5,
+        raw_samples: int = 64,
+        seed: int = 0,
+        evaluate_incumbent: bool | None = None,
+        prior_design: int | None = None,
+        prior_radius: Any = None,
     ) -> None:
-        extra = kwargs.pop("_config_extra", {})
-        own = {"threshold": threshold, "walk_step": walk_step, "max_walk_steps": max_walk_steps}
-        if not 0.5 <= threshold < 1:
-            raise ValueError(f"threshold must lie in [0.5, 1), got {threshold!r}")
-        if not (np.isfinite(walk_step) and walk_step > 0):
-            raise ValueError(f"walk_step must be a positive length, got {walk_step!r}")
-        if int(max_walk_steps) < 0:
-            raise ValueError(f"max_walk_steps must be >= 0, got {max_walk_steps!r}")
-        super().__init__(x0, **kwargs, _config_extra={**own, **extra})
-        self.threshold = float(threshold)
-        self.walk_step = float(walk_step)
-        self.max_walk_steps = int(max_walk_steps)
+        self._start(x0, self.Config.of(locals()))
+
+    def _start(self, x0: Any, config: GIBOConfig) -> None:
+        super()._start(x0, config)
+        self.threshold = float(self.settings.threshold)
+        self.walk_step = float(self.settings.walk_step)
+        self.max_walk_steps = int(self.settings.max_walk_steps)
         #: Moves of the walk in each update (for reports).
         self.walk_lengths: list[int] = []
 
@@ -103,6 +141,3 @@ class MPD(GIBO):
         if self.bounds is not None:
             target = np.clip(target, self.bounds[0], self.bounds[1])
         return target
-
-
-inherit_signature(MPD, GIBO)

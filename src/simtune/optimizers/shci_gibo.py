@@ -25,14 +25,15 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from functools import cached_property
+from typing import Any, ClassVar
 
 import torch
 
 from simtune.models.gp import MultiSourceDerivativeGP
 from simtune.models.kernels import DTYPE, SEKernel
 from simtune.optimizers.base import check_bounds
-from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, inherit_signature
+from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, GIBOConfig, HCIGIBOConfig
 
 GAP_PLACEMENTS = ("sim", "real")
 #: hyperparameters="simulator": β = BETA_FRACTION · σ_f² Σ_j 1/l_j² (the prior trace of Σ').
@@ -69,6 +70,69 @@ class SimulatorPrior:
         }
 
 
+@dataclass(frozen=True)
+class SHCIGIBOConfig(HCIGIBOConfig):
+    """The keyword arguments of :class:`SHCIGIBO` (see there): HCI-GIBO's and the simulators'.
+
+    `simulators`, when given, is kept as {name: SimulatorPrior} in the given order.
+    """
+
+    optimizer: ClassVar[str] = "SHCIGIBO"
+
+    sim_lengthscale: Any = None
+    sim_outputscale: float | None = None
+    sim_noise: float | None = None
+    simulators: Mapping[str, SimulatorPrior | Mapping[str, Any]] | None = None
+    beta: float | None = None
+    max_sim_queries_per_step: int | None = None
+    gap_on: str = "sim"
+    acquisition_box: str | tuple[Any, Any] = "local"
+
+    def __post_init__(self) -> None:
+        priors = self._stated_priors()
+        if self.simulators is not None:
+            object.__setattr__(self, "simulators", priors)
+        if self.gap_on not in GAP_PLACEMENTS:
+            raise ValueError(f"gap_on must be one of {GAP_PLACEMENTS}, got {self.gap_on!r}")
+        if self.gap_on == "real" and len(priors) != 1:
+            raise ValueError("gap_on='real' is defined for exactly one simulator")
+        box = self.acquisition_box
+        if isinstance(box, str):
+            if box not in ACQUISITION_BOXES:
+                raise ValueError(
+                    f"acquisition_box must be one of {ACQUISITION_BOXES} or a (lower, upper) "
+                    f"box, got {box!r}"
+                )
+            if box == "global" and self.bounds is None:
+                raise ValueError("acquisition_box='global' needs bounds")
+        if self.hyperparameters not in ("fixed", "simulator"):
+            raise ValueError(
+                "S-HCI-GIBO supports hyperparameters='fixed' or 'simulator' only (no MAP refit)"
+            )
+        if self.beta is not None and not self.beta >= 0:
+            raise ValueError(f"beta must be non-negative, got {self.beta}")
+        super().__post_init__()
+        if self.max_sim_queries_per_step is not None and int(self.max_sim_queries_per_step) < 0:
+            raise ValueError(
+                f"max_sim_queries_per_step must be >= 0, got {self.max_sim_queries_per_step}"
+            )
+
+    def _stated_priors(self) -> dict[str, SimulatorPrior]:
+        return _simulator_priors(
+            self.sim_lengthscale,
+            self.sim_outputscale,
+            self.sim_noise,
+            self.simulators,
+            fitted=self.hyperparameters == "simulator",
+        )
+
+    @cached_property
+    def priors(self) -> dict[str, SimulatorPrior]:
+        """The stated simulator priors, cheapest first (None entries: fitted later)."""
+        # Stable sort: equal costs keep the user's order.
+        return dict(sorted(self._stated_priors().items(), key=lambda item: item[1].cost))
+
+
 class SHCIGIBO(HCIGIBO):
     """S-HCI-GIBO: HCI-GIBO with simulators as extra, free information sources.
 
@@ -91,6 +155,10 @@ class SHCIGIBO(HCIGIBO):
     """
 
     method = "s-hci-gibo"
+    Config = SHCIGIBOConfig
+    settings: SHCIGIBOConfig
+    #: The simulator priors once the simulator fit filled them in (hyperparameters="simulator").
+    _fitted_priors: dict[str, SimulatorPrior] | None = None
 
     def __init__(
         self,
@@ -104,68 +172,70 @@ class SHCIGIBO(HCIGIBO):
         max_sim_queries_per_step: int | None = None,
         gap_on: str = "sim",
         acquisition_box: str | tuple[Any, Any] = "local",
-        **kwargs: Any,
+        alpha: float = 0.95,
+        lipschitz: float | str = "heuristic",
+        commitment: str | None = None,
+        risk: float | None = None,
+        step_halvings: int | None = None,
+        uncommitted: str | None = None,
+        shorter_steps: str | None = None,
+        max_free_updates: int | None = None,
+        lengthscale: Any = None,
+        outputscale: float | None = None,
+        noise: float | None = None,
+        mean: float | str | None = None,
+        bounds: Any = None,
+        eta: float | Mapping[int, float] = 0.25,
+        delta: float | None = None,
+        max_queries_per_step: int | None = None,
+        window: int | str | None = "auto",
+        normalize_step: bool = True,
+        convention: str = "corrected",
+        direction: str = "maximize",
+        hyperparameters: str = "fixed",
+        hyperpriors: Mapping[str, Any] | None = None,
+        num_restarts: int = 5,
+        raw_samples: int = 64,
+        seed: int = 0,
+        evaluate_incumbent: bool | None = None,
+        prior_design: int | None = None,
+        prior_radius: Any = None,
     ) -> None:
-        from_sim = kwargs.get("hyperparameters", "fixed") == "simulator"
-        priors = _simulator_priors(
-            sim_lengthscale, sim_outputscale, sim_noise, simulators, fitted=from_sim
-        )
-        if gap_on not in GAP_PLACEMENTS:
-            raise ValueError(f"gap_on must be one of {GAP_PLACEMENTS}, got {gap_on!r}")
-        if gap_on == "real" and len(priors) != 1:
-            raise ValueError("gap_on='real' is defined for exactly one simulator")
-        if isinstance(acquisition_box, str):
-            if acquisition_box not in ACQUISITION_BOXES:
-                raise ValueError(
-                    f"acquisition_box must be one of {ACQUISITION_BOXES} or a (lower, upper) "
-                    f"box, got {acquisition_box!r}"
-                )
-            if acquisition_box == "global" and kwargs.get("bounds") is None:
-                raise ValueError("acquisition_box='global' needs bounds")
-        if kwargs.get("hyperparameters", "fixed") not in ("fixed", "simulator"):
-            raise ValueError(
-                "S-HCI-GIBO supports hyperparameters='fixed' or 'simulator' only (no MAP refit)"
-            )
-        if beta is not None and not beta >= 0:
-            raise ValueError(f"beta must be non-negative, got {beta}")
-        # Stable sort: equal costs keep the user's order.
-        self._priors = dict(sorted(priors.items(), key=lambda item: item[1].cost))
-        self.simulator_names = tuple(self._priors)
-        self.gap_on = gap_on
-        self._beta_given = beta is not None
-        self.beta = 1.0 if beta is None else float(beta)
-        self.acquisition_box = acquisition_box
-        self._max_sim = max_sim_queries_per_step
-        extra = {
-            "sim_lengthscale": sim_lengthscale,
-            "sim_outputscale": sim_outputscale,
-            "sim_noise": sim_noise,
-            "simulators": None
-            if simulators is None
-            else {k: v.to_dict() for k, v in priors.items()},
-            "beta": beta,
-            "max_sim_queries_per_step": max_sim_queries_per_step,
-            "gap_on": gap_on,
-            "acquisition_box": acquisition_box,
-            **kwargs.pop("_config_extra", {}),
-        }
-        super().__init__(x0, **kwargs, _config_extra=extra)
+        self._start(x0, self.Config.of(locals()))
+
+    def _start(self, x0: Any, config: GIBOConfig) -> None:
+        super()._start(x0, config)
+        c = self.settings
+        self.gap_on = c.gap_on
+        self._beta_given = c.beta is not None
+        self.beta = 1.0 if c.beta is None else float(c.beta)
+        self.acquisition_box = c.acquisition_box
+        self._max_sim = c.max_sim_queries_per_step
         # An explicit box fixes where queries are made without clipping θ* (the published
         # synthetic setting: a global [0, 1]^d query box and no bounds on θ*).
-        self._fixed_box = (
-            None if isinstance(acquisition_box, str) else check_bounds(acquisition_box, self.dim)
-        )
-        if self._max_sim is not None and int(self._max_sim) < 0:
-            raise ValueError(f"max_sim_queries_per_step must be >= 0, got {self._max_sim}")
+        box = c.acquisition_box
+        self._fixed_box = None if isinstance(box, str) else check_bounds(box, self.dim)
 
     # ------------------------------------------------------------------ hooks of GIBO
+    # They run inside GIBO's setup, so they read the configuration (`settings`), not state
+    # that this class sets up after GIBO's.
     def _default_window(self) -> int | None:
         # The published dual model keeps every observation (its window clip is dead code).
-        return None if self.convention == "reference" else 5 * self.dim
+        return None if self.settings.convention == "reference" else 5 * self.dim
+
+    @property
+    def simulator_names(self) -> tuple[str, ...]:  # type: ignore[override]
+        return tuple(self.settings.priors)
+
+    @property
+    def _priors(self) -> dict[str, SimulatorPrior]:
+        fitted = self._fitted_priors
+        return dict(self.settings.priors if fitted is None else fitted)
 
     def _empty_model(self) -> MultiSourceDerivativeGP:
         noise = [self.noise]
         gaps: dict[int, SEKernel] = {}
+        gap_on = self.settings.gap_on
         for index, prior in enumerate(self._priors.values(), start=1):
             noise.append(self.noise if prior.noise is None else float(prior.noise))
             # None (hyperparameters="simulator", before the fit): a placeholder until the fit.
@@ -174,7 +244,7 @@ class SHCIGIBO(HCIGIBO):
                 1.0 if prior.outputscale is None else prior.outputscale,
                 self.dim,
             )
-            gaps[REAL if self.gap_on == "real" else index] = gap
+            gaps[REAL if gap_on == "real" else index] = gap
         return MultiSourceDerivativeGP(
             torch.zeros(0, self.dim, dtype=DTYPE),
             torch.zeros(0, dtype=DTYPE),
@@ -195,13 +265,15 @@ class SHCIGIBO(HCIGIBO):
     def _install_prior(self, prior: Any) -> None:
         # Gap priors not given: the fitted lengthscales and GAP_FRACTION · σ_f²; simulator
         # noise not given: the fitted simulator noise.
-        for name, stated in list(self._priors.items()):
-            self._priors[name] = SimulatorPrior(
+        fitted = {}
+        for name, stated in self._priors.items():
+            fitted[name] = SimulatorPrior(
                 prior.search_lengthscale if stated.lengthscale is None else stated.lengthscale,
                 prior.gap_outputscale if stated.outputscale is None else stated.outputscale,
                 prior.sim_noise if stated.noise is None else stated.noise,
                 stated.cost,
             )
+        self._fitted_priors = fitted
         super()._install_prior(prior)
         if not self._beta_given:
             self.beta = (
@@ -253,9 +325,6 @@ class SHCIGIBO(HCIGIBO):
     def simulators(self) -> dict[str, SimulatorPrior]:
         """Simulator priors, cheapest first."""
         return dict(self._priors)
-
-
-inherit_signature(SHCIGIBO, HCIGIBO)
 
 
 def _simulator_priors(

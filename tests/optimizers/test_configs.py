@@ -1,0 +1,193 @@
+"""The per-method configurations of the GIBO family (GIBOConfig and its subclasses).
+
+Oracles: the constructors' signatures (the fields are their keyword arguments, with the same
+defaults), the constructors themselves (same validation messages, same `config()`, same
+queries), and dataclass semantics (frozen).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import inspect
+from typing import Any
+
+import numpy as np
+import pytest
+
+from simtune.optimizers import GIBO, HCIGIBO, MPD, SHCIGIBO, LAMinUCB, MinUCB
+from simtune.optimizers.gibo import GIBOConfig, HCIGIBOConfig
+from simtune.optimizers.minucb import MinUCBConfig
+from simtune.optimizers.mpd import MPDConfig
+from simtune.optimizers.shci_gibo import SHCIGIBOConfig, SimulatorPrior
+
+FAMILY = [GIBO, HCIGIBO, SHCIGIBO, MPD, MinUCB, LAMinUCB]
+SETTINGS: dict[type, dict[str, Any]] = {
+    GIBO: {"lengthscale": 0.3, "eta": {0: 0.2, 2: 0.1}},
+    HCIGIBO: {"lengthscale": [0.3, 0.2], "commitment": "lipschitz", "step_halvings": 2},
+    SHCIGIBO: {"lengthscale": 0.3, "sim_lengthscale": 0.3, "sim_outputscale": 0.1, "beta": 0.2},
+    MPD: {"lengthscale": 0.3, "threshold": 0.7},
+    MinUCB: {"lengthscale": 0.3, "beta": 2.0},
+    LAMinUCB: {"lengthscale": 0.3, "mean": "first"},
+}
+
+
+def objective(theta: np.ndarray) -> float:
+    return float(-np.sum((theta - 0.3) ** 2))
+
+
+def queries(optimizer: Any, n: int = 8) -> list[tuple[str, list[float]]]:
+    asked = []
+    for _ in range(n):
+        query = optimizer.ask()
+        asked.append((query.source, query.theta.tolist()))
+        optimizer.tell(query, objective(query.theta))
+    return asked
+
+
+@pytest.mark.parametrize("cls", FAMILY)
+def test_the_fields_are_the_constructor_keywords_with_their_defaults(cls: type) -> None:
+    parameters = inspect.signature(cls).parameters
+    keywords = {name: p.default for name, p in parameters.items() if p.kind is p.KEYWORD_ONLY}
+    fields = {f.name: f.default for f in dataclasses.fields(cls.Config)}
+    assert next(iter(parameters)) == "x0"
+    assert fields == keywords
+    assert not any(p.kind is p.VAR_KEYWORD for p in parameters.values())
+
+
+def test_the_configurations_inherit_along_the_family() -> None:
+    assert issubclass(SHCIGIBOConfig, HCIGIBOConfig)
+    assert issubclass(HCIGIBOConfig, GIBOConfig)
+    assert issubclass(MPDConfig, GIBOConfig) and issubclass(MinUCBConfig, GIBOConfig)
+    assert LAMinUCB.Config is not MinUCB.Config and issubclass(LAMinUCB.Config, MinUCBConfig)
+
+
+@pytest.mark.parametrize("cls", FAMILY)
+def test_an_optimizer_built_from_its_config_is_the_constructed_one(cls: type) -> None:
+    x0 = [0.5, 0.4]
+    constructed = cls(x0, **SETTINGS[cls])
+    config = cls.Config(**SETTINGS[cls])
+    built = cls.build(x0, config)
+    assert constructed.settings == config and built.settings is config
+    assert list(constructed.config()) == ["x0", *config.names()]
+    assert built.config() == constructed.config()
+    assert queries(built) == queries(constructed)
+
+
+def test_the_stored_configuration_keeps_the_given_values() -> None:
+    simulators = {
+        "slow": SimulatorPrior([0.3, 0.2], 0.1, cost=2.0),
+        "fast": {"lengthscale": 0.2, "outputscale": 1, "cost": 1.0},
+    }
+    optimizer = SHCIGIBO(np.array([0.5, 0.4]), lengthscale=0.3, simulators=simulators)
+    stored = optimizer.config()
+    assert stored["x0"] == [0.5, 0.4] and stored["lengthscale"] == 0.3
+    assert list(stored["simulators"]) == ["slow", "fast"]  # as given; the model sorts by cost
+    assert stored["simulators"]["fast"] == {
+        "lengthscale": 0.2,
+        "outputscale": 1.0,
+        "noise": None,
+        "cost": 1.0,
+    }
+    assert optimizer.simulator_names == ("fast", "slow")
+    assert list(optimizer.settings.priors) == ["fast", "slow"]
+
+
+@pytest.mark.parametrize(
+    ("config", "settings", "error", "message"),
+    [
+        (GIBOConfig, {"lengthscale": 0.3, "eta": -1}, ValueError, "eta must be a positive"),
+        (GIBOConfig, {"lengthscale": 0.3, "convention": "x"}, ValueError, "convention must be"),
+        (GIBOConfig, {}, TypeError, "GIBO needs lengthscale"),
+        (GIBOConfig, {"lengthscale": 0.3, "direction": "up"}, ValueError, "direction must be"),
+        (GIBOConfig, {"lengthscale": 0.3, "seed": -1}, ValueError, "seed must be a non-negative"),
+        (GIBOConfig, {"lengthscale": 0.3, "window": 0}, ValueError, "window must be a positive"),
+        (
+            GIBOConfig,
+            {"lengthscale": 0.3, "convention": "reference", "evaluate_incumbent": False},
+            ValueError,
+            "evaluate_incumbent=False needs convention='corrected'",
+        ),
+        (HCIGIBOConfig, {"lengthscale": 0.3, "alpha": 1.5}, ValueError, "alpha must lie in"),
+        (
+            HCIGIBOConfig,
+            {"lengthscale": 0.3, "max_free_updates": -1},
+            ValueError,
+            "max_free_updates must be >= 0",
+        ),
+        (
+            HCIGIBOConfig,
+            {"lengthscale": 0.3, "convention": "reference", "step_halvings": 2},
+            ValueError,
+            "step_halvings must be >= 0 (and 0 with convention='reference'), got 2",
+        ),
+        (HCIGIBOConfig, {}, TypeError, "HCIGIBO needs lengthscale"),
+        (SHCIGIBOConfig, {"lengthscale": 0.3}, ValueError, "needs sim_lengthscale"),
+        (
+            SHCIGIBOConfig,
+            {"lengthscale": 0.3, "sim_lengthscale": 0.3, "sim_outputscale": 0.1, "beta": -1},
+            ValueError,
+            "beta must be non-negative",
+        ),
+        (
+            SHCIGIBOConfig,
+            {"lengthscale": 0.3, "sim_lengthscale": 0.3, "sim_outputscale": 0.1, "alpha": 2},
+            ValueError,
+            "alpha must lie in",
+        ),
+        (MPDConfig, {"lengthscale": 0.3, "threshold": 0.2}, ValueError, "threshold must lie in"),
+        (MinUCBConfig, {"lengthscale": 0.3, "beta": 0}, ValueError, "beta must be a positive"),
+    ],
+)
+def test_a_config_refuses_what_its_constructor_refuses(
+    config: type, settings: dict[str, Any], error: type, message: str
+) -> None:
+    with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")) as raised:
+        config(**settings)
+    cls = next(c for c in FAMILY if c.Config is config)
+    with pytest.raises(error) as again:
+        cls([0.5, 0.4], **settings)
+    assert str(again.value) == str(raised.value)
+
+
+def test_a_config_is_frozen_and_replace_validates() -> None:
+    config = HCIGIBOConfig(lengthscale=0.3)
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        config.alpha = 0.5  # type: ignore[misc]
+    assert dataclasses.replace(config, alpha=0.9).alpha == 0.9
+    with pytest.raises(ValueError, match="alpha must lie in"):
+        dataclasses.replace(config, alpha=1.0)
+
+
+def test_the_defaults_that_depend_on_the_convention_are_resolved_by_the_config() -> None:
+    corrected = HCIGIBOConfig(lengthscale=0.3)
+    reference = HCIGIBOConfig(lengthscale=0.3, convention="reference")
+    assert (corrected.rule, corrected.resolved_step_halvings) == ("exact", 3)
+    assert (reference.rule, reference.resolved_step_halvings) == ("heuristic", 0)
+    assert (corrected.resolved_uncommitted, reference.resolved_uncommitted) == ("best", "step")
+    assert (corrected.incumbent_evaluated, reference.incumbent_evaluated) == (False, True)
+    assert GIBOConfig(lengthscale=0.3).incumbent_evaluated is True
+    optimizer = HCIGIBO.build([0.5], corrected)
+    assert (optimizer.step_halvings, optimizer.evaluate_incumbent) == (3, False)
+
+
+def test_build_refuses_the_config_of_another_method() -> None:
+    with pytest.raises(TypeError, match="GIBO is built from a GIBOConfig, got HCIGIBOConfig"):
+        GIBO.build([0.5], HCIGIBOConfig(lengthscale=0.3))
+    with pytest.raises(TypeError, match="LAMinUCB is built from a LAMinUCBConfig"):
+        LAMinUCB.build([0.5], MinUCBConfig(lengthscale=0.3))
+
+
+def test_the_simulator_hooks_read_the_config_during_gibos_setup() -> None:
+    # GIBO's setup builds the model through S-HCI-GIBO's hooks (window, sources, gap kernel):
+    # they see the configuration, so gap_on="real" and the reference window hold from the start.
+    optimizer = SHCIGIBO(
+        [0.5, 0.4],
+        lengthscale=0.3,
+        sim_lengthscale=0.2,
+        sim_outputscale=0.05,
+        gap_on="real",
+        convention="reference",
+    )
+    assert optimizer.window is None
+    assert list(optimizer.model.gaps) == [0]
+    assert optimizer.model.n_sources == 2 and optimizer.source_names == ["real", "sim"]
