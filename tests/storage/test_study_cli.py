@@ -10,6 +10,8 @@ import re
 import numpy as np
 import pytest
 from study_helpers import (
+    BOUNDS,
+    SEED,
     assert_same_theta,
     drive,
     evaluate,
@@ -180,7 +182,32 @@ def test_example_config_builds_the_documented_optimizer():
         ("[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\nspeed=1\n[optimizer]\n", "unknown [study]"),
         ("[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nseed=1\n", "in [study], not"),
         ("[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\nbounds=[1]\n[optimizer]\n", "bounds must"),
-        ("[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscal=1\n", "lengthscal"),
+        (
+            "[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscal=1\n",
+            "unknown [optimizer] keys ['lengthscal'] for method 'gibo'; allowed: ['lengthscale',",
+        ),
+        (
+            "[study]\nmethod='hci-gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\n"
+            "beta=1\n",
+            "unknown [optimizer] keys ['beta'] for method 'hci-gibo'",
+        ),
+        (
+            "[study]\nmethod='hci-gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\n"
+            "alpha=2\n",
+            "invalid settings for method 'hci-gibo': alpha must lie in (0, 1), got 2",
+        ),
+        (
+            "[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\n",
+            "invalid settings for method 'gibo': GIBO needs lengthscale",
+        ),
+        (
+            "[study]\nmethod='gibo'\nbudget=3\nx0=[0.5, 0.5]\n[optimizer]\nlengthscale=[1, 2, 3]\n",
+            "invalid settings for method 'gibo': lengthscale",
+        ),
+        (
+            "[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nspeed=1\n",
+            "invalid settings for method 'ars': the method got an unexpected keyword argument",
+        ),
         (
             "[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\neta=-1\n",
             "eta must be a positive",
@@ -194,6 +221,21 @@ def test_invalid_study_configuration_is_explained(tmp_path, text, message):
     path.write_text(text)
     with pytest.raises(StudyConfigError, match=f"{re.escape(str(path))}.*{re.escape(message)}"):
         load_study_config(path).build()
+
+
+def test_the_optimizer_table_is_read_into_the_methods_config(tmp_path):
+    path = write_config(tmp_path, 4, "s-hci-gibo")
+    config = load_study_config(path)
+    assert type(config.settings) is simtune.SHCIGIBO.Config
+    assert config.settings.seed == SEED and config.settings.bounds == [BOUNDS[0], BOUNDS[1]]
+    built = config.build()
+    assert built.settings == config.settings
+    assert built.config() == simtune.SHCIGIBO(**config.options).config()
+    # A method without a configuration class keeps its keyword path.
+    ars = tmp_path / "ars.toml"
+    ars.write_text("[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nnu=0.1\n")
+    assert load_study_config(ars).settings is None
+    assert load_study_config(ars).build().config()["nu"] == 0.1
 
 
 def test_create_refuses_a_method_that_contradicts_the_file(tmp_path, capsys):

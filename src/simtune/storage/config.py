@@ -15,7 +15,9 @@
     noise = 1e-4
     eta = 0.2
 
-See `examples/robot_study.toml`.
+The [optimizer] table is read into the method's configuration class (`METHODS[method].Config`,
+e.g. :class:`~simtune.optimizers.gibo.HCIGIBOConfig`) when the file is loaded, so an unknown key
+or an invalid value is reported then, with the file's name. See `examples/robot_study.toml`.
 """
 
 from __future__ import annotations
@@ -28,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from simtune.optimizers import METHODS, Optimizer
+from simtune.optimizers.base import OptimizerConfig
 from simtune.storage.checks import MAX_INTEGER
 from simtune.storage.errors import StudyConfigError
 
@@ -45,12 +48,15 @@ class StudyConfig:
         budget: real evaluations.
         options: every constructor keyword of the optimizer (x0, bounds, seed included).
         path: the file it was read from.
+        settings: the options other than x0 as the method's validated configuration (None for
+            a method without a configuration class).
     """
 
     method: str
     budget: int
     options: dict[str, Any]
     path: Path
+    settings: OptimizerConfig | None = None
 
     def build(self) -> Optimizer:
         """A fresh optimizer with these options.
@@ -58,18 +64,13 @@ class StudyConfig:
         Raises:
             StudyConfigError: the method rejects the options (the message names them).
         """
+        cls = METHODS[self.method]
         try:
-            return METHODS[self.method](**self.options)
+            if self.settings is not None:
+                return cls.build(self.options["x0"], self.settings)  # type: ignore[attr-defined]
+            return cls(**self.options)
         except (TypeError, ValueError) as error:
-            # A missing argument is reported by whichever base class checks it
-            # ("GIBO.__init__() missing ..."); name the method the user chose instead.
-            reason = re.sub(r"\b[\w.]+\.__init__\(\)", "the method", str(error))
-            raise StudyConfigError(
-                f"{self.path}: invalid settings for method {self.method!r}: {reason} (set it "
-                "in [optimizer])"
-                if "argument" in reason
-                else f"{self.path}: invalid settings for method {self.method!r}: {reason}"
-            ) from error
+            raise _invalid(self.path, self.method, error) from error
 
 
 def load_study_config(
@@ -120,7 +121,34 @@ def load_study_config(
     if budget is None and "budget" not in study:
         raise StudyConfigError(f"{path}: [study] needs budget = N (real evaluations)")
     total = _non_negative(budget if budget is not None else study["budget"], "budget", path)
-    return StudyConfig(chosen, total, options, path)
+    return StudyConfig(chosen, total, options, path, _settings(chosen, options, path))
+
+
+def _settings(method: str, options: Mapping[str, Any], path: Path) -> OptimizerConfig | None:
+    """The options other than x0 as the method's configuration (None if it has no class)."""
+    config = METHODS[method].Config
+    if config is None:
+        return None
+    names = config.names()
+    unknown = sorted(set(options) - {"x0", *names})
+    if unknown:
+        allowed = [name for name in names if name not in STUDY_ARGUMENTS]
+        raise StudyConfigError(
+            f"{path}: unknown [optimizer] keys {unknown} for method {method!r}; allowed: {allowed}"
+        )
+    try:
+        return config(**{name: value for name, value in options.items() if name != "x0"})
+    except (TypeError, ValueError) as error:
+        raise _invalid(path, method, error) from error
+
+
+def _invalid(path: Path, method: str, error: Exception) -> StudyConfigError:
+    # A missing argument is reported by whichever base class checks it
+    # ("GIBO.__init__() missing ..."); name the method the user chose instead.
+    reason = re.sub(r"\b[\w.]+\.__init__\(\)", "the method", str(error))
+    if "argument" in reason:
+        reason += " (set it in [optimizer])"
+    return StudyConfigError(f"{path}: invalid settings for method {method!r}: {reason}")
 
 
 def _table(document: Mapping[str, Any], name: str, path: Path) -> dict[str, Any]:
