@@ -7,6 +7,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from simtune.experiments.metrics import running_best
@@ -96,6 +97,20 @@ def test_tuned_configuration_uses_the_published_dmp_and_its_box() -> None:
     assert (lower == REFERENCE_SEARCH_BOX[0]).all() and (upper == REFERENCE_SEARCH_BOX[1]).all()
     kwargs = tuned.optimizer_kwargs("shci-real", "corrected", seed=3)
     assert kwargs["sim_outputscale"] == 0.25 and "direction" not in kwargs  # the task's
+
+
+@pytest.mark.parametrize("setting", SETTINGS)
+def test_every_setting_runs_from_its_methods_config(setting: str) -> None:
+    from simtune.experiments.pendulum import setting_method
+    from simtune.optimizers import METHODS
+
+    tuned = CONFIGS["tuned"]
+    config = tuned.optimizer_config(setting, "corrected", seed=7)
+    assert type(config) is METHODS[setting_method(setting)].Config
+    assert config.direction == "minimize" and config.seed == 7
+    assert all(np.array_equal(a, b) for a, b in zip(config.bounds, tuned.box, strict=True))
+    keywords = tuned.optimizer_kwargs(setting, "corrected", seed=7)
+    assert {name: getattr(config, name) for name in keywords} == keywords
 
 
 def test_the_papers_settings_keep_their_seeds_and_the_peers_run_on_the_robot() -> None:

@@ -61,6 +61,27 @@ def test_every_method_runs_a_job_and_records_what_the_spec_asks(method: str) -> 
         assert record["n_sim"][-1] == record["n_sim_total"]
 
 
+@pytest.mark.parametrize("method", ALL_METHODS)
+def test_the_method_settings_are_the_methods_config(method: str) -> None:
+    from simtune.experiments.synthetic import method_config
+    from simtune.optimizers import METHODS
+    from simtune.tasks.synthetic import make_objective
+
+    convention = "reference" if method in ("gibo", "hci-gibo", "s-hci-gibo") else None
+    job = Job(method, convention, dim=2, index=0, seed=5, budget=6)
+    config = method_config(job, make_objective(2, 0, 0, two_source=True))
+    cls = METHODS[method]
+    if cls.Config is None:  # the paper's baselines: keywords besides the task's settings
+        assert isinstance(config, dict) and config["seed"] == 5
+        return
+    assert type(config) is cls.Config and config.seed == 5
+    # The reference convention runs the GIBO family unbounded; the peers run in [0, 1]^d.
+    bounds = config.bounds
+    assert (bounds is None) == (convention == "reference")
+    if bounds is not None:
+        assert np.array_equal(bounds[0], np.zeros(2)) and np.array_equal(bounds[1], np.ones(2))
+
+
 def test_a_job_repeats_exactly_with_the_same_seed() -> None:
     job = asdict(Job("hci-gibo", "reference", dim=4, index=1, seed=3, budget=10))
     assert run_job(job)["values"] == run_job(job)["values"]

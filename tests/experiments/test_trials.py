@@ -62,3 +62,28 @@ def test_stored_trial_resumes_where_it_stopped(tmp_path: Path) -> None:
 def test_record_from_guesses_checks_lengths() -> None:
     with pytest.raises(ValueError, match="one guess more"):
         record_from_guesses(Quadratic(), "x", [Quadratic.x0], [0.0], 0.0)
+
+
+def test_keywords_go_through_the_methods_config_with_the_tasks_bounds_and_direction() -> None:
+    from simtune.experiments.trials import execute_trial, method_settings
+    from simtune.optimizers import GIBO
+
+    settings = method_settings(Quadratic(), "gibo", CONFIG)
+    assert type(settings) is GIBO.Config
+    assert settings.bounds == Quadratic.bounds and settings.direction == "maximize"
+    assert settings.lengthscale == 0.3
+    unbounded = method_settings(Quadratic(), "gibo", {**CONFIG, "bounds": None})
+    assert unbounded.bounds is None  # the keywords override the task's
+    # A method without a configuration class keeps the keywords (with the task's settings).
+    ars = method_settings(Quadratic(), "ars", {"nu": 0.1})
+    assert ars == {"bounds": Quadratic.bounds, "direction": "maximize", "nu": 0.1}
+    with pytest.raises(ValueError, match="eta must be a positive"):
+        method_settings(Quadratic(), "gibo", {**CONFIG, "eta": -1.0})
+    with pytest.raises(ValueError, match="unknown method 'bo'"):
+        method_settings(Quadratic(), "bo", CONFIG)
+    from_keywords = execute_trial(Quadratic(), "gibo", CONFIG, budget=5).optimizer
+    from_config = execute_trial(Quadratic(), "gibo", settings, budget=5).optimizer
+    assert from_config.config() == from_keywords.config()
+    assert [q.theta.tolist() for q, _ in from_config.history] == [
+        q.theta.tolist() for q, _ in from_keywords.history
+    ]

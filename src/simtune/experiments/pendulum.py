@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from simtune.optimizers.base import OptimizerConfig
+
 SETTINGS = ("hci-real", "shci-real", "hci-sim", "mpd-real", "minucb-real", "la-minucb-real")
 # The paper's three settings; the local-BO peers are appended after them (robot only), since a
 # trial's seed is 1000·SETTINGS.index(setting) + trial and earlier results must keep theirs.
@@ -71,6 +73,16 @@ class PendulumConfig:
         from simtune.tasks.pendulum.task import search_box
 
         return search_box(self.dmp)
+
+    def optimizer_config(self, setting: str, convention: str, seed: int) -> OptimizerConfig:
+        """The configuration of the setting's optimizer (besides the task's x0 = 0): the
+        keywords of :meth:`optimizer_kwargs` with the bounds :attr:`box` and direction minimize,
+        as the method's configuration class (validated)."""
+        from simtune.optimizers import METHODS
+
+        config: Any = METHODS[setting_method(setting)].Config
+        keywords = self.optimizer_kwargs(setting, convention, seed)
+        return config(bounds=self.box, direction="minimize", **keywords)
 
     def optimizer_kwargs(self, setting: str, convention: str, seed: int) -> dict[str, Any]:
         """Constructor keywords of the setting's optimizer besides the task's x0 (= 0), bounds
@@ -232,7 +244,7 @@ def run_trial(job_dict: dict[str, Any]) -> dict[str, Any]:
     trial = execute_trial(
         task if on_robot else SimulatorOnly(task),
         setting_method(job.setting),
-        config.optimizer_kwargs(job.setting, job.convention, seed),
+        config.optimizer_config(job.setting, job.convention, seed),
         budget=job.budget,
         storage=job.storage,
         study=job.study if job.storage else None,

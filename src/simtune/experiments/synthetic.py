@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from simtune.hci import CONVENTIONS
+from simtune.optimizers.base import OptimizerConfig
 
 GIBO_FAMILY = ("gibo", "hci-gibo", "s-hci-gibo")
 BASELINES = ("ars", "ei-bo", "crbo", "turbo", "les")
@@ -161,12 +162,25 @@ def variant_overrides(variant: str) -> dict[str, Any]:
     return overrides
 
 
-def method_config(job: Job, objective: Any) -> dict[str, Any]:
-    """Constructor keywords of the job's optimizer for this objective.
+def method_config(job: Job, objective: Any) -> OptimizerConfig | dict[str, Any]:
+    """The configuration of the job's optimizer for this objective (besides the task's x0).
 
-    Besides the task's x0 (0.5·1), bounds ([0, 1]^d) and direction (maximize); `bounds=None`
-    where the method runs unbounded.
+    The method's configuration class (`METHODS[method].Config`) where it has one: the keywords
+    below with the task's bounds ([0, 1]^d, or None where the method runs unbounded) and
+    direction (maximize, the default). Otherwise (the paper's baselines) constructor keywords
+    besides the task's x0, bounds and direction.
     """
+    from simtune.optimizers import METHODS
+
+    keywords = _method_keywords(job, objective)
+    config = METHODS[job.method].Config
+    if config is None:
+        return keywords
+    return config(**{"bounds": (np.zeros(job.dim), np.ones(job.dim)), **keywords})
+
+
+def _method_keywords(job: Job, objective: Any) -> dict[str, Any]:
+    """The job's settings of its method: the per-method configuration of the benchmark."""
     from simtune.tasks.synthetic import GAP_OUTPUTSCALE, mean_lengthscale
 
     d = job.dim

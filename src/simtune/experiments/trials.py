@@ -21,9 +21,18 @@ from typing import Any
 
 import numpy as np
 
+from simtune.optimizers.base import OptimizerConfig
 from simtune.tasks.protocol import Task
 
-__all__ = ["Task", "Trial", "TrialRecord", "execute_trial", "record_from_guesses", "run_trial"]
+__all__ = [
+    "Task",
+    "Trial",
+    "TrialRecord",
+    "execute_trial",
+    "method_settings",
+    "record_from_guesses",
+    "run_trial",
+]
 
 
 @dataclass
@@ -102,10 +111,28 @@ class Trial:
         return [float(self.optimizer.history[i][1]) for i in self.real_indices]
 
 
+def method_settings(
+    task: Task, method: str, keywords: Mapping[str, Any]
+) -> OptimizerConfig | dict[str, Any]:
+    """The configuration of `method` on `task`: the task's bounds and direction, then
+    `keywords` (which may override them, e.g. `bounds=None` for an unbounded method).
+
+    The method's configuration class (`METHODS[method].Config`, validated now) where it has one,
+    else the keyword dict.
+    """
+    from simtune.optimizers import METHODS
+
+    if method not in METHODS:
+        raise ValueError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
+    settings = {"bounds": task.bounds, "direction": task.direction, **keywords}
+    config = METHODS[method].Config
+    return dict(settings) if config is None else config(**settings)
+
+
 def execute_trial(
     task: Task,
     method: str,
-    config: Mapping[str, Any],
+    config: Mapping[str, Any] | OptimizerConfig,
     *,
     budget: int,
     storage: str | None = None,
@@ -116,14 +143,15 @@ def execute_trial(
 ) -> Trial:
     """Run `method` on `task` for `budget` real evaluations; resumable with `storage`/`study`.
 
-    The optimizer gets the task's `x0`, `bounds` and `direction`, then `config` (which may
-    override them, e.g. `bounds=None` for an unbounded method); its simulator "sim" is
-    `task.sim`, passed only if the method queries it.
+    The optimizer starts at the task's `x0` and is built from `config`: the method's
+    configuration (`METHODS[method].Config`, complete), or keywords, which go through
+    :func:`method_settings` (the task's `bounds` and `direction`, then the keywords); its
+    simulator "sim" is `task.sim`, passed only if the method queries it.
 
     Args:
         task: the task (see :class:`simtune.tasks.protocol.Task`).
         method: a `simtune.METHODS` name.
-        config: constructor keywords of the method.
+        config: the method's configuration, or constructor keywords of the method.
         budget: real evaluations.
         storage, study: SQLite file and study name (both or neither).
         progress: progress bar over real evaluations.
@@ -131,10 +159,16 @@ def execute_trial(
         callback: called with each `Evaluation` after it is told.
     """
     import simtune
-    from simtune.optimizers import make_optimizer
+    from simtune.optimizers import METHODS
 
-    keywords = {"x0": task.x0, "bounds": task.bounds, "direction": task.direction, **config}
-    optimizer = make_optimizer(method, **keywords)
+    settings = (
+        config if isinstance(config, OptimizerConfig) else method_settings(task, method, config)
+    )
+    cls: Any = METHODS[method]
+    if isinstance(settings, OptimizerConfig):
+        optimizer = cls.build(task.x0, settings)
+    else:
+        optimizer = cls(task.x0, **settings)
     uses_sim = "sim" in optimizer.sources
     start = time.perf_counter()
     result = simtune.optimize(
@@ -151,7 +185,9 @@ def execute_trial(
     return Trial(optimizer, result, time.perf_counter() - start)
 
 
-def run_trial(task: Task, method: str, config: Mapping[str, Any], **options: Any) -> TrialRecord:
+def run_trial(
+    task: Task, method: str, config: Mapping[str, Any] | OptimizerConfig, **options: Any
+) -> TrialRecord:
     """:func:`execute_trial` (same arguments), recorded as a :class:`TrialRecord`: the score
     of every guess."""
     trial = execute_trial(task, method, config, **options)
