@@ -70,14 +70,10 @@ def test_the_method_settings_are_the_methods_config(method: str) -> None:
     convention = "reference" if method in ("gibo", "hci-gibo", "s-hci-gibo") else None
     job = Job(method, convention, dim=2, index=0, seed=5, budget=6)
     config = method_config(job, make_objective(2, 0, 0, two_source=True))
-    cls = METHODS[method]
-    if cls.Config is None:  # the paper's baselines: keywords besides the task's settings
-        assert isinstance(config, dict) and config["seed"] == 5
-        return
-    assert type(config) is cls.Config and config.seed == 5
-    # The reference convention runs the GIBO family unbounded; the peers run in [0, 1]^d.
+    assert type(config) is METHODS[method].Config and config.seed == 5
+    # ARS and the GIBO family in the reference convention run unbounded, the rest in [0, 1]^d.
     bounds = config.bounds
-    assert (bounds is None) == (convention == "reference")
+    assert (bounds is None) == (convention == "reference" or method == "ars")
     if bounds is not None:
         assert np.array_equal(bounds[0], np.zeros(2)) and np.array_equal(bounds[1], np.ones(2))
 

@@ -66,7 +66,7 @@ def test_record_from_guesses_checks_lengths() -> None:
 
 def test_keywords_go_through_the_methods_config_with_the_tasks_bounds_and_direction() -> None:
     from simtune.experiments.trials import execute_trial, method_settings
-    from simtune.optimizers import GIBO
+    from simtune.optimizers import ARS, GIBO
 
     settings = method_settings(Quadratic(), "gibo", CONFIG)
     assert type(settings) is GIBO.Config
@@ -74,9 +74,12 @@ def test_keywords_go_through_the_methods_config_with_the_tasks_bounds_and_direct
     assert settings.lengthscale == 0.3
     unbounded = method_settings(Quadratic(), "gibo", {**CONFIG, "bounds": None})
     assert unbounded.bounds is None  # the keywords override the task's
-    # A method without a configuration class keeps the keywords (with the task's settings).
     ars = method_settings(Quadratic(), "ars", {"nu": 0.1})
-    assert ars == {"bounds": Quadratic.bounds, "direction": "maximize", "nu": 0.1}
+    assert ars.arguments() == {
+        **ARS.Config(nu=0.1).arguments(),
+        "bounds": Quadratic.bounds,
+        "direction": "maximize",
+    }
     with pytest.raises(ValueError, match="eta must be a positive"):
         method_settings(Quadratic(), "gibo", {**CONFIG, "eta": -1.0})
     with pytest.raises(ValueError, match="unknown method 'bo'"):

@@ -1,4 +1,4 @@
-"""The per-method configurations of the GIBO family (GIBOConfig and its subclasses).
+"""The per-method configurations (GIBOConfig and its subclasses, the baselines' configs).
 
 Oracles: the constructors' signatures (the fields are their keyword arguments, with the same
 defaults), the constructors themselves (same validation messages, same `config()`, same
@@ -14,13 +14,34 @@ from typing import Any
 import numpy as np
 import pytest
 
-from simtune.optimizers import GIBO, HCIGIBO, MPD, SHCIGIBO, LAMinUCB, MinUCB
+from simtune.optimizers import (
+    ARS,
+    CRBO,
+    EIBO,
+    GIBO,
+    HCIGIBO,
+    LES,
+    METHODS,
+    MPD,
+    SHCIGIBO,
+    LAMinUCB,
+    MinUCB,
+    TuRBO,
+)
 from simtune.optimizers.gibo import GIBOConfig, HCIGIBOConfig
 from simtune.optimizers.minucb import MinUCBConfig
 from simtune.optimizers.mpd import MPDConfig
 from simtune.optimizers.shci_gibo import SHCIGIBOConfig, SimulatorPrior
 
 FAMILY = [GIBO, HCIGIBO, SHCIGIBO, MPD, MinUCB, LAMinUCB]
+BOUNDS = ([0.0, 0.0], [1.0, 1.0])
+BASELINES: dict[type, dict[str, Any]] = {
+    ARS: {"nu": 0.1, "step_size": 0.05},
+    EIBO: {"bounds": BOUNDS, "lengthscale": 0.3},
+    CRBO: {"lengthscale": 0.3, "gamma": 0.7},
+    TuRBO: {"bounds": BOUNDS, "lengthscale": 0.3, "n_candidates": 64},
+    LES: {"bounds": BOUNDS, "lengthscale": 0.3, "num_path_samples": 2, "num_descent_steps": 2},
+}
 SETTINGS: dict[type, dict[str, Any]] = {
     GIBO: {"lengthscale": 0.3, "eta": {0: 0.2, 2: 0.1}},
     HCIGIBO: {"lengthscale": [0.3, 0.2], "commitment": "lipschitz", "step_halvings": 2},
@@ -44,11 +65,19 @@ def queries(optimizer: Any, n: int = 8) -> list[tuple[str, list[float]]]:
     return asked
 
 
-@pytest.mark.parametrize("cls", FAMILY)
+def test_every_registered_method_has_a_config_class() -> None:
+    assert all(cls.Config is not None for cls in METHODS.values())
+    assert len({cls.Config for cls in METHODS.values()}) == len(METHODS)
+
+
+@pytest.mark.parametrize("cls", list(METHODS.values()), ids=list(METHODS))
 def test_the_fields_are_the_constructor_keywords_with_their_defaults(cls: type) -> None:
     parameters = inspect.signature(cls).parameters
     keywords = {name: p.default for name, p in parameters.items() if p.kind is p.KEYWORD_ONLY}
-    fields = {f.name: f.default for f in dataclasses.fields(cls.Config)}
+    fields = {
+        f.name: inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default
+        for f in dataclasses.fields(cls.Config)
+    }
     assert next(iter(parameters)) == "x0"
     assert fields == keywords
     assert not any(p.kind is p.VAR_KEYWORD for p in parameters.values())
@@ -71,6 +100,19 @@ def test_an_optimizer_built_from_its_config_is_the_constructed_one(cls: type) ->
     assert list(constructed.config()) == ["x0", *config.names()]
     assert built.config() == constructed.config()
     assert queries(built) == queries(constructed)
+
+
+@pytest.mark.parametrize("cls", list(BASELINES))
+def test_a_baseline_built_from_its_config_is_the_constructed_one(cls: type) -> None:
+    x0 = [0.5, 0.4]
+    constructed = cls(x0, **BASELINES[cls])
+    config = cls.Config(**BASELINES[cls])
+    built = cls.build(x0, config)
+    assert constructed.settings == config == built.settings
+    # The stored configuration keeps the constructor's order (x0 first, as the signature).
+    assert list(constructed.config()) == ["x0", *config.names()]
+    assert built.config() == constructed.config()
+    assert queries(built, 3) == queries(constructed, 3)
 
 
 def test_the_stored_configuration_keeps_the_given_values() -> None:
@@ -136,6 +178,39 @@ def test_the_stored_configuration_keeps_the_given_values() -> None:
         ),
         (MPDConfig, {"lengthscale": 0.3, "threshold": 0.2}, ValueError, "threshold must lie in"),
         (MinUCBConfig, {"lengthscale": 0.3, "beta": 0}, ValueError, "beta must be a positive"),
+        (ARS.Config, {"nu": -1.0}, ValueError, "nu must be a positive perturbation scale"),
+        (ARS.Config, {"nu": 0.1, "num_directions": 0}, ValueError, "num_directions must be >= 1"),
+        (
+            EIBO.Config,
+            {"bounds": None, "lengthscale": 0.3},
+            ValueError,
+            "EIBO searches inside bounds",
+        ),
+        (
+            EIBO.Config,
+            {"bounds": BOUNDS, "lengthscale": 0.3, "noise": 0.0},
+            ValueError,
+            "noise must be a positive finite variance",
+        ),
+        (
+            LES.Config,
+            {"bounds": BOUNDS, "lengthscale": 0.3, "raw_samples": 0},
+            ValueError,
+            "num_restarts and raw_samples must be >= 1",
+        ),
+        (CRBO.Config, {"lengthscale": 0.3, "gamma": 1.0}, ValueError, "gamma must lie in (0, 1)"),
+        (
+            TuRBO.Config,
+            {"bounds": BOUNDS, "lengthscale": 0.3, "sampler": "x"},
+            ValueError,
+            "sampler must be one of",
+        ),
+        (
+            TuRBO.Config,
+            {"bounds": BOUNDS, "lengthscale": 0.3, "direction": "up"},
+            ValueError,
+            "direction must be",
+        ),
     ],
 )
 def test_a_config_refuses_what_its_constructor_refuses(
@@ -143,7 +218,7 @@ def test_a_config_refuses_what_its_constructor_refuses(
 ) -> None:
     with pytest.raises(error, match=message.replace("(", r"\(").replace(")", r"\)")) as raised:
         config(**settings)
-    cls = next(c for c in FAMILY if c.Config is config)
+    cls = next(c for c in METHODS.values() if c.Config is config)
     with pytest.raises(error) as again:
         cls([0.5, 0.4], **settings)
     assert str(again.value) == str(raised.value)

@@ -206,7 +206,12 @@ def test_example_config_builds_the_documented_optimizer():
         ),
         (
             "[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nspeed=1\n",
-            "invalid settings for method 'ars': the method got an unexpected keyword argument",
+            "unknown [optimizer] keys ['speed'] for method 'ars'; allowed: ['nu', 'step_size',",
+        ),
+        (
+            "[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\n",
+            "invalid settings for method 'ars': the method missing 1 required keyword-only "
+            "argument: 'nu' (set it in [optimizer])",
         ),
         (
             "[study]\nmethod='gibo'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\neta=-1\n",
@@ -231,10 +236,9 @@ def test_the_optimizer_table_is_read_into_the_methods_config(tmp_path):
     built = config.build()
     assert built.settings == config.settings
     assert built.config() == simtune.SHCIGIBO(**config.options).config()
-    # A method without a configuration class keeps its keyword path.
     ars = tmp_path / "ars.toml"
     ars.write_text("[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nnu=0.1\n")
-    assert load_study_config(ars).settings is None
+    assert load_study_config(ars).settings == simtune.METHODS["ars"].Config(nu=0.1, seed=0)
     assert load_study_config(ars).build().config()["nu"] == 0.1
 
 

@@ -162,21 +162,18 @@ def variant_overrides(variant: str) -> dict[str, Any]:
     return overrides
 
 
-def method_config(job: Job, objective: Any) -> OptimizerConfig | dict[str, Any]:
+def method_config(job: Job, objective: Any) -> OptimizerConfig:
     """The configuration of the job's optimizer for this objective (besides the task's x0).
 
-    The method's configuration class (`METHODS[method].Config`) where it has one: the keywords
-    below with the task's bounds ([0, 1]^d, or None where the method runs unbounded) and
-    direction (maximize, the default). Otherwise (the paper's baselines) constructor keywords
-    besides the task's x0, bounds and direction.
+    The method's configuration class (`METHODS[method].Config`): the keywords below with the
+    task's bounds ([0, 1]^d, or None where the method runs unbounded) and direction (maximize,
+    the default).
     """
     from simtune.optimizers import METHODS
 
-    keywords = _method_keywords(job, objective)
-    config = METHODS[job.method].Config
-    if config is None:
-        return keywords
-    return config(**{"bounds": (np.zeros(job.dim), np.ones(job.dim)), **keywords})
+    config: Any = METHODS[job.method].Config
+    unit = (np.zeros(job.dim), np.ones(job.dim))
+    return config(**{"bounds": unit, **_method_keywords(job, objective)})
 
 
 def _method_keywords(job: Job, objective: Any) -> dict[str, Any]:

@@ -111,22 +111,16 @@ class Trial:
         return [float(self.optimizer.history[i][1]) for i in self.real_indices]
 
 
-def method_settings(
-    task: Task, method: str, keywords: Mapping[str, Any]
-) -> OptimizerConfig | dict[str, Any]:
-    """The configuration of `method` on `task`: the task's bounds and direction, then
-    `keywords` (which may override them, e.g. `bounds=None` for an unbounded method).
-
-    The method's configuration class (`METHODS[method].Config`, validated now) where it has one,
-    else the keyword dict.
-    """
+def method_settings(task: Task, method: str, keywords: Mapping[str, Any]) -> OptimizerConfig:
+    """The configuration of `method` on `task` (`METHODS[method].Config`, validated now): the
+    task's bounds and direction, then `keywords` (which may override them, e.g. `bounds=None`
+    for an unbounded method)."""
     from simtune.optimizers import METHODS
 
     if method not in METHODS:
         raise ValueError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
-    settings = {"bounds": task.bounds, "direction": task.direction, **keywords}
-    config = METHODS[method].Config
-    return dict(settings) if config is None else config(**settings)
+    config: Any = METHODS[method].Config
+    return config(**{"bounds": task.bounds, "direction": task.direction, **keywords})
 
 
 def execute_trial(
@@ -164,11 +158,7 @@ def execute_trial(
     settings = (
         config if isinstance(config, OptimizerConfig) else method_settings(task, method, config)
     )
-    cls: Any = METHODS[method]
-    if isinstance(settings, OptimizerConfig):
-        optimizer = cls.build(task.x0, settings)
-    else:
-        optimizer = cls(task.x0, **settings)
+    optimizer = METHODS[method].build(task.x0, settings)
     uses_sim = "sim" in optimizer.sources
     start = time.perf_counter()
     result = simtune.optimize(

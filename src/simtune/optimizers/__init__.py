@@ -8,28 +8,32 @@ from typing import TYPE_CHECKING, Any
 from simtune.optimizers.base import Observation, Optimizer, Query
 
 if TYPE_CHECKING:
-    from simtune.optimizers.ars import ARS
-    from simtune.optimizers.crbo import CRBO
-    from simtune.optimizers.ei_bo import EIBO
+    from simtune.optimizers.ars import ARS, ARSConfig
+    from simtune.optimizers.crbo import CRBO, CRBOConfig
+    from simtune.optimizers.ei_bo import EIBO, EIBOConfig
     from simtune.optimizers.gibo import GIBO, HCIGIBO, GIBOConfig, HCIGIBOConfig, UpdateRecord
-    from simtune.optimizers.les import LES
+    from simtune.optimizers.les import LES, LESConfig
     from simtune.optimizers.minucb import LAMinUCB, LAMinUCBConfig, MinUCB, MinUCBConfig
     from simtune.optimizers.mpd import MPD, MPDConfig
     from simtune.optimizers.shci_gibo import SHCIGIBO, SHCIGIBOConfig, SimulatorPrior
-    from simtune.optimizers.turbo import TuRBO
+    from simtune.optimizers.turbo import TuRBO, TuRBOConfig
 
 # The optimizers import torch; the base (Optimizer, Query) does not, so the storage layer's
 # commands that never build an optimizer (list, export, undo, ...) stay light.
 _LAZY = {
     "ARS": "simtune.optimizers.ars",
+    "ARSConfig": "simtune.optimizers.ars",
     "CRBO": "simtune.optimizers.crbo",
+    "CRBOConfig": "simtune.optimizers.crbo",
     "EIBO": "simtune.optimizers.ei_bo",
+    "EIBOConfig": "simtune.optimizers.ei_bo",
     "GIBO": "simtune.optimizers.gibo",
     "GIBOConfig": "simtune.optimizers.gibo",
     "HCIGIBO": "simtune.optimizers.gibo",
     "HCIGIBOConfig": "simtune.optimizers.gibo",
     "UpdateRecord": "simtune.optimizers.gibo",
     "LES": "simtune.optimizers.les",
+    "LESConfig": "simtune.optimizers.les",
     "MinUCB": "simtune.optimizers.minucb",
     "MinUCBConfig": "simtune.optimizers.minucb",
     "LAMinUCB": "simtune.optimizers.minucb",
@@ -40,6 +44,7 @@ _LAZY = {
     "SHCIGIBOConfig": "simtune.optimizers.shci_gibo",
     "SimulatorPrior": "simtune.optimizers.shci_gibo",
     "TuRBO": "simtune.optimizers.turbo",
+    "TuRBOConfig": "simtune.optimizers.turbo",
 }
 
 
@@ -103,10 +108,14 @@ __all__ = [
     "METHODS",
     "MPD",
     "SHCIGIBO",
+    "ARSConfig",
+    "CRBOConfig",
+    "EIBOConfig",
     "GIBOConfig",
     "HCIGIBOConfig",
     "LAMinUCB",
     "LAMinUCBConfig",
+    "LESConfig",
     "MPDConfig",
     "MinUCB",
     "MinUCBConfig",
@@ -116,6 +125,7 @@ __all__ = [
     "SHCIGIBOConfig",
     "SimulatorPrior",
     "TuRBO",
+    "TuRBOConfig",
     "UpdateRecord",
     "make_optimizer",
 ]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -22,15 +23,43 @@ import numpy as np
 from simtune.optimizers.base import (
     Observation,
     Optimizer,
+    OptimizerConfig,
     Query,
     Routine,
     StateError,
     _array,
     _integer,
     arguments_of,
+    check_direction,
+    check_seed,
 )
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class ARSConfig(OptimizerConfig):
+    """The keyword arguments of :class:`ARS` (see there), validated (the defaults that depend
+    on the dimension are the optimizer's)."""
+
+    nu: float
+    step_size: float = 0.02
+    num_directions: int | None = None
+    top_directions: int | None = None
+    scale_by_std: bool = True
+    bounds: Any = None
+    direction: str = "maximize"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        check_direction(self.direction)
+        check_seed(self.seed)
+        if not (np.isfinite(self.nu) and self.nu > 0):
+            raise ValueError(f"nu must be a positive perturbation scale, got {self.nu!r}")
+        if not (np.isfinite(self.step_size) and self.step_size > 0):
+            raise ValueError(f"step_size must be positive, got {self.step_size!r}")
+        if self.num_directions is not None and int(self.num_directions) < 1:
+            raise ValueError(f"num_directions must be >= 1, got {self.num_directions!r}")
 
 
 class ARS(Optimizer):
@@ -49,6 +78,7 @@ class ARS(Optimizer):
     """
 
     method = "ars"
+    Config = ARSConfig
 
     def __init__(
         self,
@@ -64,16 +94,12 @@ class ARS(Optimizer):
         seed: int = 0,
     ) -> None:
         config = arguments_of(locals())
+        #: The validated configuration (what `config()` stores, with `x0`).
+        self.settings = ARSConfig(**{k: v for k, v in config.items() if k != "x0"})
         super().__init__(x0=x0, bounds=bounds, direction=direction, seed=seed, config=config)
-        if not (np.isfinite(nu) and nu > 0):
-            raise ValueError(f"nu must be a positive perturbation scale, got {nu!r}")
-        if not (np.isfinite(step_size) and step_size > 0):
-            raise ValueError(f"step_size must be positive, got {step_size!r}")
         self.nu = float(nu)
         self.step_size = float(step_size)
         self.num_directions = 1 + self.dim // 8 if num_directions is None else int(num_directions)
-        if self.num_directions < 1:
-            raise ValueError(f"num_directions must be >= 1, got {num_directions!r}")
         self.top_directions = self.num_directions if top_directions is None else int(top_directions)
         if not 1 <= self.top_directions <= self.num_directions:
             raise ValueError(

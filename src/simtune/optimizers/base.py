@@ -172,7 +172,7 @@ def check_seed(seed: Any) -> None:
         raise ValueError(f"seed must be a non-negative integer, got {seed!r}")
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class OptimizerConfig:
     """Base of the per-method configurations: a frozen dataclass of the keyword arguments.
 
@@ -197,6 +197,18 @@ class OptimizerConfig:
         if missing:
             raise TypeError(f"{cls.__name__} needs the arguments {missing}")
         return cls(**{name: arguments[name] for name in cls.names()})
+
+
+def check_config_class(cls: type, config: Any) -> None:
+    """Refuse to build `cls` from anything but its own configuration class."""
+    expected = getattr(cls, "Config", None)
+    if expected is None or type(config) is not expected:
+        wanted = (
+            "keywords (it has no configuration class)"
+            if expected is None
+            else (f"a {expected.__name__}")
+        )
+        raise TypeError(f"{cls.__name__} is built from {wanted}, got {type(config).__name__}")
 
 
 class Optimizer(ABC):
@@ -339,6 +351,12 @@ class Optimizer(ABC):
     def from_config(cls, config: Mapping[str, Any]) -> Optimizer:
         """A fresh optimizer built from `config()` output."""
         return cls(**dict(config))
+
+    @classmethod
+    def build(cls, x0: Any, config: OptimizerConfig) -> Optimizer:
+        """The optimizer of start point `x0` and configuration `config` (a `cls.Config`)."""
+        check_config_class(cls, config)
+        return cls(x0, **config.arguments())
 
     @property
     def sources(self) -> tuple[str, ...]:

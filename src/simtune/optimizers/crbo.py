@@ -29,7 +29,8 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -37,7 +38,7 @@ from scipy.optimize import minimize
 
 from simtune.models.kernels import DTYPE
 from simtune.optimizers.base import Routine, arguments_of
-from simtune.optimizers.gp_baseline import GPBaseline
+from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
 from simtune.threads import decision_threads
 
 logger = logging.getLogger(__name__)
@@ -47,6 +48,35 @@ _CONSTRAINT_MARGIN = 1e-6
 # Accepted points satisfy σ² ≤ γ²σ_f²(1 − 10⁻⁹), so a recomputation that rounds differently
 # (batched versus single-point kernel matrices) still finds them inside.
 _FEASIBILITY_MARGIN = 1e-9
+
+
+@dataclass(frozen=True, kw_only=True)
+class CRBOConfig(GPBaselineConfig):
+    """The keyword arguments of :class:`CRBO` (see there), validated."""
+
+    optimizer: ClassVar[str] = "CRBO"
+    needs_bounds: ClassVar[bool] = False
+
+    lengthscale: Any
+    outputscale: float = 1.0
+    noise: float = 0.01
+    mean: float = 0.0
+    gamma: float = 0.6
+    beta: float = 2.0
+    bounds: Any = None
+    num_restarts: int = 5
+    raw_samples: int = 256
+    hyperparameters: str = "fixed"
+    hyperpriors: Mapping[str, Any] | None = None
+    direction: str = "maximize"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not 0 < self.gamma < 1:
+            raise ValueError(f"gamma must lie in (0, 1), got {self.gamma!r}")
+        if not (np.isfinite(self.beta) and self.beta >= 0):
+            raise ValueError(f"beta must be non-negative, got {self.beta!r}")
 
 
 class CRBO(GPBaseline):
@@ -74,6 +104,7 @@ class CRBO(GPBaseline):
     """
 
     method = "crbo"
+    Config = CRBOConfig
 
     def __init__(
         self,
@@ -94,10 +125,6 @@ class CRBO(GPBaseline):
         seed: int = 0,
     ) -> None:
         super().__init__(arguments_of(locals()), needs_bounds=False)
-        if not 0 < gamma < 1:
-            raise ValueError(f"gamma must lie in (0, 1), got {gamma!r}")
-        if not (np.isfinite(beta) and beta >= 0):
-            raise ValueError(f"beta must be non-negative, got {beta!r}")
         self.gamma = float(gamma)
         self.beta = float(beta)
         if self.ball_radius() is None:

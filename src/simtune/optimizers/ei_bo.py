@@ -13,12 +13,33 @@ gradients where EI underflows far from the data), maximized by multi-start L-BFG
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 
 from simtune.optimizers.base import arguments_of
-from simtune.optimizers.gp_baseline import GPBaseline
+from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
+
+
+@dataclass(frozen=True, kw_only=True)
+class EIBOConfig(GPBaselineConfig):
+    """The keyword arguments of :class:`EIBO` (see there), validated."""
+
+    optimizer: ClassVar[str] = "EIBO"
+    needs_bounds: ClassVar[bool] = True
+
+    bounds: Any
+    lengthscale: Any
+    outputscale: float = 1.0
+    noise: float = 0.01
+    mean: float = 0.0
+    num_restarts: int = 5
+    raw_samples: int = 64
+    hyperparameters: str = "fixed"
+    hyperpriors: Mapping[str, Any] | None = None
+    direction: str = "maximize"
+    seed: int = 0
 
 
 class EIBO(GPBaseline):
@@ -45,6 +66,7 @@ class EIBO(GPBaseline):
     """
 
     method = "ei-bo"
+    Config = EIBOConfig
 
     def __init__(
         self,

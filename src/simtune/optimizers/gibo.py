@@ -42,6 +42,7 @@ from simtune.optimizers.base import (
     StateError,
     _array,
     _integer,
+    check_config_class,
     check_direction,
     check_seed,
 )
@@ -114,7 +115,7 @@ def _record_from_state(state: Mapping[str, Any], dim: int) -> UpdateRecord:
     )
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class GIBOConfig(OptimizerConfig):
     """The keyword arguments of :class:`GIBO` (see there), validated.
 
@@ -207,7 +208,7 @@ class GIBOConfig(OptimizerConfig):
         return True if self.evaluate_incumbent is None else bool(self.evaluate_incumbent)
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class HCIGIBOConfig(GIBOConfig):
     """The keyword arguments of :class:`HCIGIBO` (see there): GIBO's and the commitment's."""
 
@@ -383,11 +384,7 @@ class GIBO(Optimizer):
 
     def _start(self, x0: Any, config: GIBOConfig) -> None:
         """Set the optimizer up from `config`; subclasses extend it (their state after GIBO's)."""
-        if type(config) is not self.Config:
-            raise TypeError(
-                f"{type(self).__name__} is built from a {self.Config.__name__}, "
-                f"got {type(config).__name__}"
-            )
+        check_config_class(type(self), config)
         #: The validated configuration (what `config()` stores, with `x0`).
         self.settings = config
         c = config

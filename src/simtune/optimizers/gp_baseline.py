@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -27,13 +28,50 @@ from simtune.models.kernels import DTYPE, SEKernel
 from simtune.optimizers.base import (
     Observation,
     Optimizer,
+    OptimizerConfig,
     Query,
     Routine,
     StateError,
     _integer,
+    check_direction,
+    check_seed,
 )
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class GPBaselineConfig(OptimizerConfig):
+    """Base of the GP baselines' configurations: the checks of the shared arguments.
+
+    Each subclass lists its method's keyword arguments as fields in its constructor's order
+    (they include every name of `GPBaseline.SHARED_ARGUMENTS` but x0).
+    """
+
+    #: The optimizer named in messages, and whether it is undefined without bounds.
+    optimizer: ClassVar[str] = ""
+    needs_bounds: ClassVar[bool] = False
+
+    def __post_init__(self) -> None:
+        a = self.arguments()
+        check_direction(a["direction"])
+        check_seed(a["seed"])
+        check_shared_arguments(self.optimizer, a, needs_bounds=self.needs_bounds)
+
+
+def check_shared_arguments(name: str, arguments: Mapping[str, Any], *, needs_bounds: bool) -> None:
+    """Refuse invalid shared arguments of a GP baseline (`name` is named in the messages)."""
+    a = arguments
+    if needs_bounds and a["bounds"] is None:
+        raise ValueError(f"{name} searches inside bounds; pass bounds=(lower, upper)")
+    noise = a["noise"]
+    if not (np.isfinite(noise) and noise > 0):
+        raise ValueError(f"noise must be a positive finite variance, got {noise!r}")
+    num_restarts, raw_samples = a["num_restarts"], a["raw_samples"]
+    if num_restarts < 1 or raw_samples < 1:
+        raise ValueError(
+            f"num_restarts and raw_samples must be >= 1, got {num_restarts}, {raw_samples}"
+        )
 
 
 class GPBaseline(Optimizer):
@@ -56,6 +94,9 @@ class GPBaseline(Optimizer):
         hyperpriors: MAP hyperpriors.
         direction: "maximize" or "minimize".
         seed: seed of every random choice.
+
+    A subclass with a configuration class (`Config`, a :class:`GPBaselineConfig`) has it made
+    from `arguments` first (`settings`), so its own checks run there.
 
     Args:
         arguments: every constructor argument of the subclass (what `config()` returns).
@@ -82,16 +123,14 @@ class GPBaseline(Optimizer):
         if missing:
             raise TypeError(f"{type(self).__name__} passes no {missing} to GPBaseline")
         a = arguments
+        if self.Config is not None:
+            #: The validated configuration (what `config()` stores, with `x0`).
+            self.settings = self.Config(**{k: v for k, v in a.items() if k != "x0"})
         super().__init__(
             x0=a["x0"], bounds=a["bounds"], direction=a["direction"], seed=a["seed"], config=a
         )
-        if needs_bounds and self.bounds is None:
-            raise ValueError(
-                f"{type(self).__name__} searches inside bounds; pass bounds=(lower, upper)"
-            )
+        check_shared_arguments(type(self).__name__, a, needs_bounds=needs_bounds)
         noise = a["noise"]
-        if not (np.isfinite(noise) and noise > 0):
-            raise ValueError(f"noise must be a positive finite variance, got {noise!r}")
         self.kernel = SEKernel.create(a["lengthscale"], a["outputscale"], self.dim)
         self.noise = float(noise)
         self.prior_mean = float(a["mean"])
@@ -102,13 +141,8 @@ class GPBaseline(Optimizer):
             self.kernel.lengthscale.tolist(),
             self.kernel.outputscale,
         )
-        num_restarts, raw_samples = a["num_restarts"], a["raw_samples"]
-        if num_restarts < 1 or raw_samples < 1:
-            raise ValueError(
-                f"num_restarts and raw_samples must be >= 1, got {num_restarts}, {raw_samples}"
-            )
-        self.num_restarts = int(num_restarts)
-        self.raw_samples = int(raw_samples)
+        self.num_restarts = int(a["num_restarts"])
+        self.raw_samples = int(a["raw_samples"])
         self.model = self._empty_model()
         self._update = 0
 

@@ -24,17 +24,55 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from typing import Any
+from dataclasses import dataclass
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
 from simtune.models.kernels import DTYPE
 from simtune.optimizers.base import arguments_of
-from simtune.optimizers.gp_baseline import GPBaseline
+from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
 from simtune.threads import decision_threads
 
 logger = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True, kw_only=True)
+class LESConfig(GPBaselineConfig):
+    """The keyword arguments of :class:`LES` (see there), validated."""
+
+    optimizer: ClassVar[str] = "LES"
+    needs_bounds: ClassVar[bool] = True
+
+    bounds: Any
+    lengthscale: Any
+    outputscale: float = 1.0
+    noise: float = 0.01
+    mean: float = 0.0
+    num_path_samples: int = 16
+    num_descent_steps: int = 32
+    learning_rate: float = 0.02
+    sequence_subsample_size: int = 4
+    num_restarts: int = 3
+    raw_samples: int = 32
+    hyperparameters: str = "fixed"
+    hyperpriors: Mapping[str, Any] | None = None
+    direction: str = "maximize"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        counts = {
+            "num_path_samples": self.num_path_samples,
+            "num_descent_steps": self.num_descent_steps,
+            "sequence_subsample_size": self.sequence_subsample_size,
+        }
+        for name, value in counts.items():
+            if int(value) < 1:
+                raise ValueError(f"{name} must be >= 1, got {value!r}")
+        if not (np.isfinite(self.learning_rate) and self.learning_rate > 0):
+            raise ValueError(f"learning_rate must be positive, got {self.learning_rate!r}")
 
 
 class LES(GPBaseline):
@@ -63,6 +101,7 @@ class LES(GPBaseline):
     """
 
     method = "les"
+    Config = LESConfig
 
     def __init__(
         self,
@@ -85,16 +124,6 @@ class LES(GPBaseline):
         seed: int = 0,
     ) -> None:
         super().__init__(arguments_of(locals()), needs_bounds=True)
-        counts = {
-            "num_path_samples": num_path_samples,
-            "num_descent_steps": num_descent_steps,
-            "sequence_subsample_size": sequence_subsample_size,
-        }
-        for name, value in counts.items():
-            if int(value) < 1:
-                raise ValueError(f"{name} must be >= 1, got {value!r}")
-        if not (np.isfinite(learning_rate) and learning_rate > 0):
-            raise ValueError(f"learning_rate must be positive, got {learning_rate!r}")
         self.num_path_samples = int(num_path_samples)
         self.num_descent_steps = int(num_descent_steps)
         self.learning_rate = float(learning_rate)

@@ -31,7 +31,7 @@ from simtune.models.kernels import as_float64
 from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MinUCBConfig(GIBOConfig):
     """The keyword arguments of :class:`MinUCB` (see there): GIBO's and the bound's weight."""
 
@@ -45,7 +45,7 @@ class MinUCBConfig(GIBOConfig):
         super().__post_init__()
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class LAMinUCBConfig(MinUCBConfig):
     """The keyword arguments of :class:`LAMinUCB`: MinUCB's."""
 

@@ -26,7 +26,7 @@ from simtune.acquisition.descent import ExpectedAscent, most_probable_ascent
 from simtune.optimizers.gibo import GIBO, GIBOConfig, UpdateRecord
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class MPDConfig(GIBOConfig):
     """The keyword arguments of :class:`MPD` (see there): GIBO's and the walk's."""
 

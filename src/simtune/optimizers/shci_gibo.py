@@ -70,7 +70,7 @@ class SimulatorPrior:
         }
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, kw_only=True)
 class SHCIGIBOConfig(HCIGIBOConfig):
     """The keyword arguments of :class:`SHCIGIBO` (see there): HCI-GIBO's and the simulators'.
 

@@ -30,7 +30,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -47,7 +47,7 @@ from simtune.optimizers.base import (
     _integer,
     arguments_of,
 )
-from simtune.optimizers.gp_baseline import GPBaseline
+from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
 
 logger = logging.getLogger(__name__)
 
@@ -66,6 +66,48 @@ class TrustRegionState:
     failure_counter: int = 0
     best_value: float = -math.inf
     restarts: int = 0
+
+
+@dataclass(frozen=True, kw_only=True)
+class TuRBOConfig(GPBaselineConfig):
+    """The keyword arguments of :class:`TuRBO` (see there), validated."""
+
+    optimizer: ClassVar[str] = "TuRBO"
+    needs_bounds: ClassVar[bool] = True
+
+    bounds: Any
+    lengthscale: Any
+    outputscale: float = 1.0
+    noise: float = 0.01
+    mean: float = 0.0
+    acquisition: str = "ts"
+    length_init: float = 0.8
+    length_min: float = 0.5**7
+    length_max: float = 1.6
+    success_tolerance: int = 10
+    failure_tolerance: int | None = None
+    n_init: int = 1
+    n_candidates: int | None = None
+    sampler: str = "exact"
+    n_features: int = DEFAULT_FEATURES
+    num_restarts: int = 5
+    raw_samples: int = 64
+    hyperparameters: str = "fixed"
+    hyperpriors: Mapping[str, Any] | None = None
+    direction: str = "maximize"
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.acquisition not in ACQUISITIONS:
+            raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got {self.acquisition!r}")
+        if not 0 < self.length_min <= self.length_init <= self.length_max:
+            raise ValueError(
+                "need 0 < length_min <= length_init <= length_max, got "
+                f"{self.length_min}, {self.length_init}, {self.length_max}"
+            )
+        if self.sampler not in SAMPLERS:
+            raise ValueError(f"sampler must be one of {SAMPLERS}, got {self.sampler!r}")
 
 
 class TuRBO(GPBaseline):
@@ -99,6 +141,7 @@ class TuRBO(GPBaseline):
     """
 
     method = "turbo"
+    Config = TuRBOConfig
 
     def __init__(
         self,
@@ -127,15 +170,6 @@ class TuRBO(GPBaseline):
         seed: int = 0,
     ) -> None:
         super().__init__(arguments_of(locals()), needs_bounds=True)
-        if acquisition not in ACQUISITIONS:
-            raise ValueError(f"acquisition must be one of {ACQUISITIONS}, got {acquisition!r}")
-        if not 0 < length_min <= length_init <= length_max:
-            raise ValueError(
-                "need 0 < length_min <= length_init <= length_max, got "
-                f"{length_min}, {length_init}, {length_max}"
-            )
-        if sampler not in SAMPLERS:
-            raise ValueError(f"sampler must be one of {SAMPLERS}, got {sampler!r}")
         self.acquisition = acquisition
         self.sampler = sampler
         self.n_features = int(n_features)

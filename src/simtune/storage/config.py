@@ -48,8 +48,8 @@ class StudyConfig:
         budget: real evaluations.
         options: every constructor keyword of the optimizer (x0, bounds, seed included).
         path: the file it was read from.
-        settings: the options other than x0 as the method's validated configuration (None for
-            a method without a configuration class).
+        settings: the options other than x0 as the method's validated configuration (None:
+            build from `options`).
     """
 
     method: str
@@ -67,7 +67,7 @@ class StudyConfig:
         cls = METHODS[self.method]
         try:
             if self.settings is not None:
-                return cls.build(self.options["x0"], self.settings)  # type: ignore[attr-defined]
+                return cls.build(self.options["x0"], self.settings)
             return cls(**self.options)
         except (TypeError, ValueError) as error:
             raise _invalid(self.path, self.method, error) from error
@@ -124,11 +124,9 @@ def load_study_config(
     return StudyConfig(chosen, total, options, path, _settings(chosen, options, path))
 
 
-def _settings(method: str, options: Mapping[str, Any], path: Path) -> OptimizerConfig | None:
-    """The options other than x0 as the method's configuration (None if it has no class)."""
-    config = METHODS[method].Config
-    if config is None:
-        return None
+def _settings(method: str, options: Mapping[str, Any], path: Path) -> OptimizerConfig:
+    """The options other than x0 as the method's configuration (`METHODS[method].Config`)."""
+    config: Any = METHODS[method].Config
     names = config.names()
     unknown = sorted(set(options) - {"x0", *names})
     if unknown:
