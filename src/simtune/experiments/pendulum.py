@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -153,6 +153,16 @@ def _from_simulator(name: str, dmp: str) -> PendulumConfig:
     )
 
 
+_TUNED = PendulumConfig(
+    "tuned",
+    lengthscale=0.3,
+    outputscale=4.0,
+    noise=0.01,
+    sim_lengthscale=0.35,
+    sim_outputscale=0.25,
+    dmp="reference",
+)
+
 CONFIGS = {
     # The paper's hand-tuned values (ν = 2, λ = 0.3; K_m: ν = 0.5, λ = 0.35; α 0.95, η 0.2, β 1),
     # the published robot script's δ = 0.15 and noise variance 0.01, and the paper's DMP
@@ -170,27 +180,10 @@ CONFIGS = {
     # have condition number 3.3 instead of 4e4, so the cost is no longer a narrow valley that
     # isotropic gradient steps cannot follow) with its search box, and λ = 0.3 read as the
     # lengthscale itself (l = 0.3, l_m = 0.35) rather than its square.
-    "tuned": PendulumConfig(
-        "tuned",
-        lengthscale=0.3,
-        outputscale=4.0,
-        noise=0.01,
-        sim_lengthscale=0.35,
-        sim_outputscale=0.25,
-        dmp="reference",
-    ),
-    # `tuned` with the prior mean at the first robot cost c(θ₀) instead of 0: MinUCB's and
-    # LA-MinUCB's confidence bounds depend on the mean's level (docs/pendulum-results.md).
-    "tuned-mean": PendulumConfig(
-        "tuned-mean",
-        lengthscale=0.3,
-        outputscale=4.0,
-        noise=0.01,
-        sim_lengthscale=0.35,
-        sim_outputscale=0.25,
-        dmp="reference",
-        mean="first",
-    ),
+    "tuned": _TUNED,
+    # `tuned` with the prior mean at the first robot cost c(θ₀) instead of 0: the gradient
+    # estimate and MinUCB's bounds depend on the mean's level (docs/pendulum-results.md).
+    "tuned-mean": replace(_TUNED, name="tuned-mean", mean="first"),
     # Zero hand-tuning (issue 14): the kernel hyperparameters, δ and β fitted from the
     # simulator at 10·d = 240 simulator rollouts before the first robot rollout; the robot's
     # noise re-estimated from real − sim pairs. The published DMP, as `tuned`.
