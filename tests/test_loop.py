@@ -170,6 +170,18 @@ def test_invalid_budget_is_rejected(budget) -> None:
         optimize(_gibo(), bowl, budget=budget)
 
 
+@pytest.mark.parametrize("cap", [-1, 2.5, True, "3"])
+def test_invalid_simulator_cap_is_rejected_before_a_study_is_created(cap, tmp_path) -> None:
+    store = tmp_path / "s.db"
+    with pytest.raises(ValueError, match="max_sim_evaluations must be a non-negative integer"):
+        optimize(_shci(), bowl, sim=bowl_sim, budget=3, max_sim_evaluations=cap)
+    with pytest.raises(ValueError, match="max_sim_evaluations must be a non-negative integer"):
+        optimize(
+            _shci(), bowl, sim=bowl_sim, budget=3, max_sim_evaluations=cap, storage=store, study="s"
+        )
+    assert not store.exists()
+
+
 def test_minimize_best_is_the_lowest_real_value() -> None:
     optimizer = GIBO(np.zeros(2), lengthscale=0.4, seed=0, direction="minimize")
     result = optimize(optimizer, lambda t: -bowl(t), budget=6)

@@ -17,7 +17,14 @@ import pytest
 
 import simtune
 from simtune import GIBO, SHCIGIBO, optimize
-from simtune.loop import AskTell, Result, RetryPolicy, check_source_names, run_loop
+from simtune.loop import (
+    AskTell,
+    Result,
+    RetryPolicy,
+    RunOptions,
+    check_source_names,
+    run_loop,
+)
 from simtune.sources import CommandSource, QuerySource, Source, call_source
 
 SRC = Path(simtune.__file__).parent
@@ -130,9 +137,9 @@ def test_optimizer_and_study_implement_the_ask_tell_protocol(tmp_path: Path) -> 
         assert isinstance(study, AskTell)
         # The same loop drives either, with the same queries and values.
         stored = Result(study.theta, optimizer=study.optimizer)
-        run_loop(study, {"real": bowl}, stored, budget=3)
+        run_loop(study, {"real": bowl}, stored, RunOptions(budget=3))
     memory = Result(optimizer.theta, optimizer=optimizer)
-    run_loop(optimizer, {"real": bowl}, memory, budget=3)
+    run_loop(optimizer, {"real": bowl}, memory, RunOptions(budget=3))
     assert [e.to_dict() for e in stored.history] == [e.to_dict() for e in memory.history]
     np.testing.assert_array_equal(stored.theta, memory.theta)
 
@@ -150,7 +157,7 @@ def test_a_failed_query_is_retried_in_place() -> None:
     optimizer = _gibo()
     result = Result(optimizer.theta, optimizer=optimizer)
     policy = RetryPolicy(record=True, retries=2, on_failure=lambda *a: failures.append(a))
-    run_loop(optimizer, {"real": QuerySource(flaky)}, result, budget=3, failures=policy)
+    run_loop(optimizer, {"real": QuerySource(flaky)}, result, RunOptions(budget=3), policy)
     assert result.n_real == 3
     # Recorded failures: the same point under a new id, one attempt more each time.
     assert [q.attempt for q in calls] == [0, 0, 1, 2, 0]
@@ -175,7 +182,7 @@ def test_without_recording_a_retry_evaluates_the_same_pending_query() -> None:
     optimizer = _gibo()
     result = Result(optimizer.theta, optimizer=optimizer)
     policy = RetryPolicy(record=False, retries=1)
-    run_loop(optimizer, {"real": QuerySource(flaky)}, result, budget=1, failures=policy)
+    run_loop(optimizer, {"real": QuerySource(flaky)}, result, RunOptions(budget=1), policy)
     assert calls[0] is calls[1]
     assert result.history[0].id == calls[0].id == 0
 
@@ -189,7 +196,7 @@ def test_retries_are_counted_in_a_row_and_then_the_loop_stops() -> None:
     result = Result(optimizer.theta, optimizer=optimizer)
     policy = RetryPolicy(retries=1, on_failure=lambda *a: failures.append(a[2]))
     with pytest.raises(simtune.EvaluationError, match="source 'real' at query 1 raised") as info:
-        run_loop(optimizer, {"real": broken}, result, budget=2, failures=policy)
+        run_loop(optimizer, {"real": broken}, result, RunOptions(budget=2), policy)
     assert failures == [True, False]
     assert info.value.result is result and result.n_real == 0
 

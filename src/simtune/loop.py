@@ -2,7 +2,7 @@
 
 This is the only library code that calls an information source. It drives anything that
 implements the :class:`AskTell` protocol: an :class:`~simtune.optimizers.base.Optimizer` in
-memory (:func:`optimize`), or a stored study (`simtune.storage.Study.optimize`, which records
+memory (:func:`run_in_memory`), or a stored study (`simtune.storage.Study.optimize`, which records
 every ask, tell and failure). Each source receives the query as :func:`simtune.sources.call_source`
 says: a :class:`~simtune.sources.Source` gets the whole `Query`, a plain callable gets θ.
 
@@ -202,40 +202,47 @@ def resolve_sources(
     return given
 
 
-def optimize(
-    optimizer: Optimizer,
-    real: SourceLike,
-    *,
-    sim: SourceLike | None = None,
-    sims: Mapping[str, SourceLike | tuple[SourceLike, float]] | None = None,
-    budget: int,
-    max_sim_evaluations: int | None = None,
-    callback: Callable[[Evaluation], None] | None = None,
-    progress: bool = False,
+@dataclass(frozen=True, kw_only=True)
+class RunOptions:
+    """How far a run goes and what it reports: the options every loop shares.
+
+    Attributes:
+        budget: real evaluations the result holds when the loop ends (told evaluations of a
+            resumed study count).
+        max_sim_evaluations: optional cap on the simulator evaluations the result holds; when
+            the optimizer asks for a simulator beyond it, the run stops early with
+            `result.stop_reason` set.
+        callback: called with each `Evaluation` after it is told.
+        progress: a progress bar over real evaluations on stderr.
+    """
+
+    budget: int
+    max_sim_evaluations: int | None = None
+    callback: Callable[[Evaluation], None] | None = field(default=None, compare=False)
+    progress: bool = False
+
+    def __post_init__(self) -> None:
+        check_budget(self.budget)
+        cap = self.max_sim_evaluations
+        if cap is not None and (isinstance(cap, bool) or not isinstance(cap, int) or cap < 0):
+            raise ValueError(f"max_sim_evaluations must be a non-negative integer, got {cap!r}")
+
+
+def run_in_memory(
+    optimizer: Optimizer, sources: Mapping[str, SourceLike], run: RunOptions
 ) -> Result:
-    """Run `optimizer` in memory until `budget` real evaluations have been told.
+    """Run `optimizer` in memory on resolved `sources` (:func:`resolve_sources`) as `run` says.
 
     This is `simtune.optimize` without `storage`/`study` (with them, `simtune.optimize` runs
-    `simtune.storage.Study.optimize` on the stored study instead); the arguments are the same
-    (see `simtune.storage.run.optimize`).
+    `simtune.storage.Study.optimize` on the stored study instead). A failure is not recorded:
+    the failed query stays pending.
 
     Raises:
         EvaluationError: a source raised or returned a non-finite value; the evaluations told
             so far are in `error.result`, and the failed query is still pending.
     """
-    check_budget(budget)
-    sources = resolve_sources(optimizer, real, sim, sims)
     result = Result(optimizer.theta, optimizer=optimizer)
-    run_loop(
-        optimizer,
-        sources,
-        result,
-        budget=budget,
-        max_sim_evaluations=max_sim_evaluations,
-        callback=callback,
-        progress=progress,
-        failures=RetryPolicy(record=False),
-    )
+    run_loop(optimizer, sources, result, run, RetryPolicy(record=False))
     return result
 
 
@@ -266,11 +273,7 @@ def run_loop(
     driver: AskTell,
     sources: Mapping[str, SourceLike],
     result: Result,
-    *,
-    budget: int,
-    max_sim_evaluations: int | None = None,
-    callback: Callable[[Evaluation], None] | None = None,
-    progress: bool = False,
+    run: RunOptions,
     failures: RetryPolicy | None = None,
 ) -> None:
     """The ask/evaluate/tell loop shared by in-memory and stored runs.
@@ -278,11 +281,9 @@ def run_loop(
     Args:
         driver: what is asked and told (an `Optimizer`, or a study behind its lease).
         sources: {source name: source} for every source the driver asks for.
-        result: extended in place; its told evaluations count toward `budget`.
-        budget: real evaluations `result` holds when the loop ends.
-        max_sim_evaluations: optional cap on the simulator evaluations `result` holds.
-        callback: called with each `Evaluation` after it is told.
-        progress: a progress bar over real evaluations (resumed at `result.n_real`).
+        result: extended in place; its told evaluations count toward `run.budget`.
+        run: the budget, the simulator cap, the callback and the progress bar (resumed at
+            `result.n_real`).
         failures: how failed evaluations are recorded and retried (default: recorded with
             `driver.fail`, not retried).
 
@@ -290,7 +291,8 @@ def run_loop(
     `error.result` carries the current θ*), and the progress bar is closed.
     """
     failures = RetryPolicy() if failures is None else failures
-    bar = progress_bar(budget, progress, result.n_real)
+    budget, max_sim_evaluations, callback = run.budget, run.max_sim_evaluations, run.callback
+    bar = progress_bar(budget, run.progress, result.n_real)
     n_real, n_sim, in_a_row = result.n_real, result.n_sim, 0
     try:
         while n_real < budget:

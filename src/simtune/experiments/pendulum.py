@@ -148,20 +148,15 @@ class PendulumConfig:
         return kwargs
 
 
+#: The kernel fields :func:`_from_simulator` leaves to the fit (NaN marks them).
+_FITTED_FIELDS = ("lengthscale", "outputscale", "noise", "sim_lengthscale", "sim_outputscale")
+
+
 def _from_simulator(name: str, dmp: str) -> PendulumConfig:
     """A configuration with nothing hand-tuned: every kernel value is fitted from the simulator
     (NaN marks the fields the fit replaces)."""
-    nan = math.nan
-    return PendulumConfig(
-        name,
-        lengthscale=nan,
-        outputscale=nan,
-        noise=nan,
-        sim_lengthscale=nan,
-        sim_outputscale=nan,
-        dmp=dmp,
-        hyperparameters="simulator",
-    )
+    unset = dict.fromkeys(_FITTED_FIELDS, math.nan)
+    return PendulumConfig(name, **unset, dmp=dmp, hyperparameters="simulator")
 
 
 _TUNED = PendulumConfig(

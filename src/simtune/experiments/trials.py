@@ -129,11 +129,7 @@ def execute_trial(
     config: Mapping[str, Any] | OptimizerConfig,
     *,
     budget: int,
-    storage: str | None = None,
-    study: str | None = None,
-    progress: bool = False,
-    max_sim_evaluations: int | None = None,
-    callback: Callable[[Any], None] | None = None,
+    **options: Any,
 ) -> Trial:
     """Run `method` on `task` for `budget` real evaluations; resumable with `storage`/`study`.
 
@@ -147,10 +143,9 @@ def execute_trial(
         method: a `simtune.METHODS` name.
         config: the method's configuration, or constructor keywords of the method.
         budget: real evaluations.
-        storage, study: SQLite file and study name (both or neither).
-        progress: progress bar over real evaluations.
-        max_sim_evaluations: optional cap on simulator evaluations of the whole trial.
-        callback: called with each `Evaluation` after it is told.
+        options: the other keywords of `simtune.optimize`: `storage` and `study` (SQLite file
+            and study name, both or neither), `progress`, `max_sim_evaluations` (a cap over
+            the whole trial) and `callback`.
     """
     import simtune
     from simtune.optimizers import METHODS
@@ -166,11 +161,7 @@ def execute_trial(
         task.real,
         sim=task.sim if uses_sim else None,
         budget=budget,
-        storage=storage,
-        study=study,
-        progress=progress,
-        max_sim_evaluations=max_sim_evaluations,
-        callback=callback,
+        **options,
     )
     return Trial(optimizer, result, time.perf_counter() - start)
 

@@ -74,12 +74,11 @@ class CRBO(GPBaseline):
     The recommendation `theta` is the evaluated point with the highest posterior mean (as in
     the authors' evaluation).
 
+    The keywords `x0`, `lengthscale`, `outputscale`, `noise`, `mean`, `hyperpriors`, `direction`
+    are those of every GP baseline (:class:`GPBaseline`). Its own keywords, and the shared ones
+    that mean more here:
+
     Args:
-        x0: `d` start point, the first query.
-        lengthscale: `d` (or scalar) SE lengthscales.
-        outputscale: signal variance σ_f².
-        noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction).
         gamma: confidence-region level γ ∈ (0, 1).
         beta: UCB exploration weight β.
         bounds: optional `(lower, upper)` intersected with the region.
@@ -87,8 +86,6 @@ class CRBO(GPBaseline):
         raw_samples: candidate starts drawn in the region.
         hyperparameters: "fixed" (default) or "map" (a refit that would empty the region is
             rejected).
-        hyperpriors: MAP hyperpriors.
-        direction: "maximize" (default) or "minimize".
         seed: seed of the raw samples.
     """
 

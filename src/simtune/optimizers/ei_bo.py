@@ -25,26 +25,22 @@ evaluations per decision in the first 80 decisions, against 190 with 5 starts); 
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
-from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
+from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 
 #: How log EI is evaluated (the `posterior` argument).
 POSTERIORS = ("closed-form", "botorch")
 
 
 @dataclass(frozen=True, kw_only=True)
-class EIBOConfig(GPBaselineConfig):
+class EIBOConfig(BoundedGPBaselineConfig):
     """The keyword arguments of :class:`EIBO` (see there), validated."""
 
     optimizer: ClassVar[str] = "EIBO"
-    needs_bounds: ClassVar[bool] = True
-
-    # Required here: an annotation alone would inherit the base's default None.
-    bounds: Any = field()
     raw_samples: int = 512
     posterior: str = "closed-form"
 
@@ -62,21 +58,17 @@ class EIBO(GPBaseline):
     the posterior-mean choice is what one would deploy on a robot, since a single noisy lucky
     observation does not make a point the recommendation.)
 
+    The keywords `x0`, `lengthscale`, `outputscale`, `noise`, `mean`, `hyperparameters`,
+    `hyperpriors`, `direction` are those of every GP baseline (:class:`GPBaseline`). Its own
+    keywords, and the shared ones that mean more here:
+
     Args:
-        x0: `d` start point, the first query.
         bounds: `(lower, upper)` search box (required; the benchmark uses [0, 1]^d).
-        lengthscale: `d` (or scalar) SE lengthscales.
-        outputscale: signal variance σ_f².
-        noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to choose the starts.
         posterior: "closed-form" (default): log EI on the closed-form posterior of simtune's GP;
             "botorch": on a BoTorch `SingleTaskGP` rebuilt every step (simtune before this
             option; the same acquisition to rounding, about 10x slower).
-        hyperparameters: "fixed" (default) or "map".
-        hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
-        direction: "maximize" (default) or "minimize".
         seed: seed of the raw samples.
     """
 

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
@@ -70,6 +70,17 @@ class GPBaselineConfig(OptimizerConfig):
         check_direction(a["direction"])
         check_seed(a["seed"])
         check_shared_arguments(self.optimizer, a, needs_bounds=self.needs_bounds)
+
+
+@dataclass(frozen=True, kw_only=True)
+class BoundedGPBaselineConfig(GPBaselineConfig):
+    """Base of the configurations of GP baselines that search inside bounds (EI-BO, TuRBO-1,
+    LES): `bounds` is required."""
+
+    needs_bounds: ClassVar[bool] = True
+
+    # Required here: an annotation alone would inherit the base's default None.
+    bounds: Any = field()
 
 
 def check_shared_arguments(name: str, arguments: Mapping[str, Any], *, needs_bounds: bool) -> None:

@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import functools
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -42,7 +42,7 @@ import torch
 
 from simtune.acquisition.local_entropy import LocalEntropy
 from simtune.models.kernels import DTYPE
-from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
+from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 from simtune.threads import decision_threads
 
 logger = logging.getLogger(__name__)
@@ -52,14 +52,10 @@ QUERY_RULES = ("support", "continuous")
 
 
 @dataclass(frozen=True, kw_only=True)
-class LESConfig(GPBaselineConfig):
+class LESConfig(BoundedGPBaselineConfig):
     """The keyword arguments of :class:`LES` (see there), validated."""
 
     optimizer: ClassVar[str] = "LES"
-    needs_bounds: ClassVar[bool] = True
-
-    # Required here: an annotation alone would inherit the base's default None.
-    bounds: Any = field()
     num_path_samples: int = 24
     num_descent_steps: int = 32
     learning_rate: float = 0.02
@@ -90,13 +86,12 @@ class LES(GPBaseline):
     The recommendation `theta` is the incumbent x*: the evaluated point with the highest
     posterior mean (x0 before any data).
 
+    The keywords `x0`, `lengthscale`, `outputscale`, `noise`, `mean`, `hyperparameters`,
+    `hyperpriors`, `direction` are those of every GP baseline (:class:`GPBaseline`). Its own
+    keywords, and the shared ones that mean more here:
+
     Args:
-        x0: `d` start point, the first query.
         bounds: `(lower, upper)` search box (required; the paths are clamped to it).
-        lengthscale: `d` (or scalar) SE lengthscales.
-        outputscale: signal variance σ_f².
-        noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction).
         num_path_samples: L, posterior sample paths.
         num_descent_steps: P, Adam ascent steps per path.
         learning_rate: Adam step size of the path ascent.
@@ -106,9 +101,6 @@ class LES(GPBaseline):
             multi-start L-BFGS-B (simtune before this option; uses num_restarts, raw_samples).
         num_restarts: L-BFGS-B starts for α (query="continuous" only).
         raw_samples: Sobol raw samples for α (query="continuous" only).
-        hyperparameters: "fixed" (default) or "map".
-        hyperpriors: MAP hyperpriors.
-        direction: "maximize" (default) or "minimize".
         seed: seed of the paths and raw samples.
     """
 

@@ -44,7 +44,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
@@ -62,7 +62,7 @@ from simtune.optimizers.base import (
     _array,
     _integer,
 )
-from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
+from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 
 logger = logging.getLogger(__name__)
 
@@ -85,14 +85,10 @@ class TrustRegionState:
 
 
 @dataclass(frozen=True, kw_only=True)
-class TuRBOConfig(GPBaselineConfig):
+class TuRBOConfig(BoundedGPBaselineConfig):
     """The keyword arguments of :class:`TuRBO` (see there), validated."""
 
     optimizer: ClassVar[str] = "TuRBO"
-    needs_bounds: ClassVar[bool] = True
-
-    # Required here: an annotation alone would inherit the base's default None.
-    bounds: Any = field()
     acquisition: str = "ts"
     length_init: float = 0.8
     length_min: float = 0.5**7
@@ -135,13 +131,12 @@ class TuRBO(GPBaseline):
     The recommendation `theta` is the evaluated point (of any run) with the highest posterior
     mean under a GP on every evaluation, or the best observed one (`centre="best-observed"`).
 
+    The keywords `x0`, `lengthscale`, `outputscale`, `noise`, `mean`, `hyperparameters`,
+    `hyperpriors`, `direction` are those of every GP baseline (:class:`GPBaseline`). Its own
+    keywords, and the shared ones that mean more here:
+
     Args:
-        x0: `d` start point, the first query.
         bounds: `(lower, upper)` search box (required).
-        lengthscale: `d` (or scalar) SE lengthscales (user units).
-        outputscale: signal variance σ_f².
-        noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction).
         acquisition: "ts" (Thompson sampling on candidates, default) or "ei" (log EI in the TR).
         length_init: L_init.
         length_min: L_min (restart below it).
@@ -157,9 +152,6 @@ class TuRBO(GPBaseline):
             with the highest posterior mean, default) or "best-observed" (the best observation).
         num_restarts: L-BFGS-B starts for "ei".
         raw_samples: Sobol raw samples for "ei".
-        hyperparameters: "fixed" (default) or "map".
-        hyperpriors: MAP hyperpriors.
-        direction: "maximize" (default) or "minimize".
         seed: seed of every random choice.
     """
 

@@ -36,7 +36,7 @@ def optimize(
 ) -> Result:
     """Run `optimizer` until `budget` real evaluations have been told (`simtune.optimize`).
 
-    Without `storage` and `study` this is the in-memory :func:`simtune.loop.optimize`. With
+    Without `storage` and `study` this is the in-memory :func:`simtune.loop.run_in_memory`. With
     them, every ask and tell is persisted in study `study` of `storage`: the study is created
     if absent (with `budget`) and resumed if present (the stored events are replayed into
     `optimizer`, which must be fresh and configured exactly as stored), then
@@ -65,24 +65,22 @@ def optimize(
             so far are in `error.result` (a stored run also stores the failure, and the next
             run retries it).
     """
-    run = {
-        "sim": sim,
-        "sims": sims,
+    options = {
         "budget": budget,
         "max_sim_evaluations": max_sim_evaluations,
         "callback": callback,
         "progress": progress,
     }
-    if storage is None and study is None:
-        return loop.optimize(optimizer, real, **run)
     # Refuse bad arguments before a study is created for them.
-    loop.check_budget(budget)
-    loop.resolve_sources(optimizer, real, sim, sims)
+    run = loop.RunOptions(**options)
+    sources = loop.resolve_sources(optimizer, real, sim, sims)
+    if storage is None and study is None:
+        return loop.run_in_memory(optimizer, sources, run)
     if study is None:
         raise ValueError("optimize(storage=...) needs study=NAME, the study's name in the file")
     path = default_storage() if storage is None else storage
     with Study.create_or_resume(path, study, optimizer, budget=budget) as stored:
-        return stored.optimize(real, **run)
+        return stored.optimize(real, sim=sim, sims=sims, **options)
 
 
 def run_study(

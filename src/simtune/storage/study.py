@@ -31,7 +31,7 @@ import numpy as np
 
 from simtune import loop
 from simtune.errors import ReplayError, UnknownQueryError
-from simtune.loop import Evaluation, Result, RetryPolicy
+from simtune.loop import Evaluation, Result, RetryPolicy, RunOptions
 from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import SourceLike
 from simtune.storage.checks import (
@@ -370,13 +370,13 @@ class Study(StudyView):
     ) -> Result:
         """Evaluate the study's queries until it holds `budget` real evaluations, storing each.
 
-        The storing counterpart of :func:`simtune.loop.optimize` (same sources, same loop, so
+        The storing counterpart of :func:`simtune.loop.run_in_memory` (same sources, same loop, so
         the same queries): every ask, tell and failure is a committed event, the run holds the
         study's runner lease, and the budget counts over the whole study, so a resumed run
         stops at the same real evaluation. `result.history` holds the stored evaluations too.
 
         Args:
-            real, sim, sims: the sources, as for :func:`simtune.loop.optimize`.
+            real, sim, sims: the sources, as for `simtune.optimize`.
             budget: real evaluations of the whole study; the stored budget is set to it if it
                 differs (default: the stored budget).
             max_sim_evaluations: optional cap on simulator evaluations (whole study).
@@ -398,7 +398,12 @@ class Study(StudyView):
             if self.budget is None:
                 raise ValueError(f"study {self.name!r} has no budget; set one before running it")
             budget = self.budget
-        loop.check_budget(budget)
+        run = RunOptions(
+            budget=budget,
+            max_sim_evaluations=max_sim_evaluations,
+            callback=callback,
+            progress=progress,
+        )
         failures = RetryPolicy(record=True, retries=retries, on_failure=on_failure)
         given = loop.resolve_sources(self._optimizer, real, sim, sims)
         sources = {name: checked_source(source, name) for name, source in given.items()}
@@ -413,16 +418,7 @@ class Study(StudyView):
                 for t in told
             ]
             result = Result(self.theta, history=history, optimizer=self._optimizer)
-            loop.run_loop(
-                _Leased(self, held),
-                sources,
-                result,
-                budget=budget,
-                max_sim_evaluations=max_sim_evaluations,
-                callback=callback,
-                progress=progress,
-                failures=failures,
-            )
+            loop.run_loop(_Leased(self, held), sources, result, run, failures)
         return result
 
     def set_budget(self, budget: int | None) -> None:
