@@ -241,3 +241,24 @@ def test_optimize_with_storage_creates_resumes_and_extends(tmp_path):
         ]
     with pytest.raises(ValueError, match="needs study=NAME"):
         simtune.optimize(make_hci(), robot, budget=BUDGET, storage=path)
+
+
+def test_create_with_load_if_exists_creates_then_resumes_the_same_study(tmp_path):
+    path = tmp_path / "s.sqlite3"
+    with Study.create(path, "s", make_hci(), budget=BUDGET, load_if_exists=True) as study:
+        drive(study, 3)
+        expected = told(study)
+        pending = study.ask()
+    # The second call resumes: the told events are replayed, the budget is not applied again.
+    with Study.create(path, "s", make_hci(), budget=99, load_if_exists=True) as study:
+        assert told(study) == expected
+        assert study.budget == BUDGET
+        assert study.ask() == pending
+    # The earlier name does the same.
+    with Study.create_or_resume(path, "s", make_hci(), budget=99) as study:
+        assert told(study) == expected
+    # Without it, an existing name is still refused; a differently configured optimizer too.
+    with pytest.raises(simtune.storage.StudyExistsError):
+        Study.create(path, "s", make_hci())
+    with pytest.raises(simtune.storage.ConfigMismatchError):
+        Study.create(path, "s", make_hci(seed=4), load_if_exists=True)

@@ -79,7 +79,7 @@ def optimize(
     if study is None:
         raise ValueError("optimize(storage=...) needs study=NAME, the study's name in the file")
     path = default_storage() if storage is None else storage
-    with Study.create_or_resume(path, study, optimizer, budget=budget) as stored:
+    with Study.create(path, study, optimizer, budget=budget, load_if_exists=True) as stored:
         return stored.optimize(real, sim=sim, sims=sims, **options)
 
 

@@ -88,11 +88,11 @@ def default_storage() -> Path:
 class Study(StudyView):
     """A named study in a simtune store (see the module docstring).
 
-    Build one with :meth:`create`, :meth:`load`, :meth:`resume` or :meth:`create_or_resume`;
-    drive it with :meth:`ask`, :meth:`tell` and :meth:`fail` (the :class:`simtune.loop.AskTell`
-    protocol an optimizer implements too), or let :meth:`optimize` run the loop; never drive
-    it through the optimizer. The read-only views (`trials`, `best`, `counts`, `pending`, ...)
-    come from :class:`StudyView`.
+    Build one with :meth:`create` (`load_if_exists=True` to resume an existing one),
+    :meth:`load` or :meth:`resume`; drive it with :meth:`ask`, :meth:`tell` and :meth:`fail`
+    (the :class:`simtune.loop.AskTell` protocol an optimizer implements too), or let
+    :meth:`optimize` run the loop; never drive it through the optimizer. The read-only views
+    (`trials`, `best`, `counts`, `pending`, ...) come from :class:`StudyView`.
     """
 
     def __init__(self, connection: Connection, header: StudyHeader, optimizer: Optimizer):
@@ -119,6 +119,7 @@ class Study(StudyView):
         budget: int | None = None,
         attrs: Mapping[str, Any] | None = None,
         timeout: float = DEFAULT_TIMEOUT,
+        load_if_exists: bool = False,
     ) -> Study:
         """A new study driving `optimizer` (fresh: never asked or told); creates the file.
 
@@ -129,10 +130,23 @@ class Study(StudyView):
             budget: real evaluations the study may use (None: unlimited).
             attrs: JSON-serializable metadata stored with the header (e.g. a trial index).
             timeout: seconds to wait for another process's lock.
+            load_if_exists: :meth:`resume` the study instead if it already exists (`optimizer`
+                must then be configured as stored; `budget` and `attrs` are not applied).
 
         Raises:
-            StudyExistsError: `name` is already a study in the file.
+            StudyExistsError: `name` is already a study in the file (and not `load_if_exists`).
         """
+        if load_if_exists:
+            try:
+                return cls.resume(path, name, optimizer, timeout=timeout)
+            except (StoreNotFoundError, StudyNotFoundError):
+                pass
+            try:
+                return cls.create(
+                    path, name, optimizer, budget=budget, attrs=attrs, timeout=timeout
+                )
+            except StudyExistsError:  # another process created it meanwhile
+                return cls.resume(path, name, optimizer, timeout=timeout)
         check_name(name)
         budget = check_budget(budget)
         check_seed(optimizer.seed)
@@ -188,20 +202,17 @@ class Study(StudyView):
             StudyNotFoundError: no study of that name in the file.
             ReplayError: the installed simtune does not reproduce the stored queries.
         """
-        connection = open_store(path, create=False, timeout=timeout)
-        try:
-            header = read_header(connection, name)
+
+        def start(connection: Connection, header: StudyHeader) -> Study:
             study = cls(connection, header, rebuild_optimizer(header))
             study._use_snapshots = snapshots
             if snapshots:
                 study._from_snapshot()
             else:
                 study.snapshot_note = "replayed (snapshots not used)"
-            study.sync()
-        except BaseException:
-            connection.close()
-            raise
-        return study
+            return study
+
+        return cls._open(path, name, timeout, start)
 
     @classmethod
     def resume(
@@ -212,13 +223,29 @@ class Study(StudyView):
         Raises:
             ConfigMismatchError: `optimizer` differs from the stored method or configuration.
         """
-        connection = open_store(path, create=False, timeout=timeout)
-        try:
-            header = read_header(connection, name)
+
+        def start(connection: Connection, header: StudyHeader) -> Study:
             check_matches(header, optimizer, connection.path)
             check_fresh(optimizer)
             study = cls(connection, header, optimizer)
             study._from_snapshot(into=optimizer)
+            return study
+
+        return cls._open(path, name, timeout, start)
+
+    @classmethod
+    def _open(
+        cls,
+        path: str | Path,
+        name: str,
+        timeout: float,
+        start: Callable[[Connection, StudyHeader], Study],
+    ) -> Study:
+        """Open study `name` of the store at `path`, build it with `start(connection, header)`
+        and apply the events after its starting point; the connection is closed on any error."""
+        connection = open_store(path, create=False, timeout=timeout)
+        try:
+            study = start(connection, read_header(connection, name))
             study.sync()
         except BaseException:
             connection.close()
@@ -227,24 +254,10 @@ class Study(StudyView):
 
     @classmethod
     def create_or_resume(
-        cls,
-        path: str | Path,
-        name: str,
-        optimizer: Optimizer,
-        *,
-        budget: int | None = None,
-        attrs: Mapping[str, Any] | None = None,
-        timeout: float = DEFAULT_TIMEOUT,
+        cls, path: str | Path, name: str, optimizer: Optimizer, **keywords: Any
     ) -> Study:
-        """:meth:`resume` the study if it exists, else :meth:`create` it (`budget` is used then)."""
-        try:
-            return cls.resume(path, name, optimizer, timeout=timeout)
-        except (StoreNotFoundError, StudyNotFoundError):
-            pass
-        try:
-            return cls.create(path, name, optimizer, budget=budget, attrs=attrs, timeout=timeout)
-        except StudyExistsError:  # another process created it meanwhile
-            return cls.resume(path, name, optimizer, timeout=timeout)
+        """:meth:`create` with `load_if_exists=True` (the same keywords): the earlier name."""
+        return cls.create(path, name, optimizer, load_if_exists=True, **keywords)
 
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> Query:
