@@ -7,13 +7,16 @@ import json
 import sys
 from pathlib import Path
 
+from simtune.cli.common import add_group, add_kind, run_jobs
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `bench` subcommand."""
-    bench = subparsers.add_parser("bench", help="benchmark sweeps")
-    kinds = bench.add_subparsers(dest="kind", metavar="KIND", required=True)
-    parser = kinds.add_parser(
+    kinds = add_group(subparsers, "bench", "benchmark sweeps")
+    parser = add_kind(
+        kinds,
         "synthetic",
+        run,
         help="within-model comparison on GP-sampled objectives (paper Fig. within-model)",
         description="One job per (method, dimension, objective, seed), one result file each, "
         "written atomically; rerun the same command to resume (finished jobs are skipped, "
@@ -85,10 +88,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="for --estimate: result directories and/or timing tables (time.csv or time.md, "
         "as under docs/figures/synthetic; later ones override earlier ones); default: --out",
     )
-    parser.set_defaults(handler=run)
 
-    calibration = kinds.add_parser(
+    calibration = add_kind(
+        kinds,
         "calibration",
+        run_calibration,
         help="does the HCI commitment keep its promise? (committed steps that improve f)",
         description="Runs HCI-GIBO and S-HCI-GIBO on within-model objectives (resumable, like "
         "bench synthetic), then prints per method and dimension the committed steps, the "
@@ -115,12 +119,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     calibration.add_argument("--workers", type=int, default=1, help="local worker processes")
     calibration.add_argument("--no-progress", action="store_true", help="no progress bar")
-    calibration.set_defaults(handler=run_calibration)
 
 
 def run(args: argparse.Namespace) -> int:
     """Plan and run the sweep."""
-    from simtune.experiments.sweep import run_sweep
     from simtune.experiments.synthetic import (
         PROFILES,
         canonical_job,
@@ -145,13 +147,11 @@ def run(args: argparse.Namespace) -> int:
     )
     if args.estimate:
         return _estimate(jobs, args)
-    print(f"{len(jobs)} jobs -> {args.out}", file=sys.stderr)
-    summary = run_sweep(
+    summary = run_jobs(
         run_job,
         jobs_with_paths(jobs, args.out),
-        workers=args.workers,
-        dask_scheduler=args.dask_scheduler,
-        progress=not args.no_progress,
+        args,
+        f"{len(jobs)} jobs -> {args.out}",
         canonical=canonical_job,
     )
     print(
@@ -165,8 +165,6 @@ def run(args: argparse.Namespace) -> int:
             }
         )
     )
-    for failure in summary.failures[:10]:
-        print(f"failed: {failure}", file=sys.stderr)
     return 1 if summary.failed else 0
 
 
@@ -204,7 +202,6 @@ def run_calibration(args: argparse.Namespace) -> int:
     """Run (or resume) the calibration jobs, then print and write the report."""
     from simtune.experiments.calibration import calibration_table, reliability
     from simtune.experiments.metrics import markdown_table
-    from simtune.experiments.sweep import run_sweep
     from simtune.experiments.synthetic import (
         GIBO_FAMILY,
         canonical_job,
@@ -235,14 +232,9 @@ def run_calibration(args: argparse.Namespace) -> int:
     except ValueError as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
-    print(f"{len(jobs)} jobs -> {args.out}", file=sys.stderr)
     pairs = jobs_with_paths(jobs, args.out)
-    summary = run_sweep(
-        run_job,
-        pairs,
-        workers=args.workers,
-        progress=not args.no_progress,
-        canonical=canonical_job,
+    summary = run_jobs(
+        run_job, pairs, args, f"{len(jobs)} jobs -> {args.out}", canonical=canonical_job
     )
     # Only this plan's results: the directory may hold other variants or methods.
     paths = [path for _, path in pairs if path.exists()]

@@ -8,13 +8,16 @@ import sys
 from pathlib import Path
 from typing import Any
 
+from simtune.cli.common import add_group, add_kind, run_jobs
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `experiment` subcommand."""
-    experiment = subparsers.add_parser("experiment", help="paper experiments")
-    kinds = experiment.add_subparsers(dest="kind", metavar="KIND", required=True)
-    parser = kinds.add_parser(
+    kinds = add_group(subparsers, "experiment", "paper experiments")
+    parser = add_kind(
+        kinds,
         "pendulum",
+        run,
         help="sim-to-real pendulum: HCI-GIBO vs S-HCI-GIBO on the robot, and simulator-only "
         "(plus MPD, MinUCB and LA-MinUCB on the robot)",
         description="Runs (i) HCI-GIBO on the robot ('reality'), (ii) S-HCI-GIBO on the robot "
@@ -23,9 +26,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "Every evaluation is stored in DIR/studies.sqlite3; rerun to resume.",
     )
     add_arguments(parser, trials=5, budget=200)
-    parser.set_defaults(handler=run)
-    fancy = kinds.add_parser(
+    fancy = add_kind(
+        kinds,
         "fancy-gym",
+        run_fancy,
         help="fine-tuning pre-trained BBRL-PPO policies in fancy_gym (needs simtune[mujoco])",
         description="Per environment and each of 5 fixed contexts, start every method from the "
         "pre-trained BBRL-PPO policy's mean weights and give it --budget episodes of the "
@@ -36,7 +40,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "`simtune plot fancy-gym DIR`.",
     )
     add_fancy_arguments(fancy)
-    fancy.set_defaults(handler=run_fancy)
 
 
 def add_fancy_arguments(parser: argparse.ArgumentParser) -> None:
@@ -106,7 +109,6 @@ def run_fancy(args: argparse.Namespace) -> int:
         plan,
         run_job,
     )
-    from simtune.experiments.sweep import run_sweep
 
     if args.hyperparameters == "simulator" and args.methods == list(METHODS):
         args.methods = list(FITTED_METHODS)  # the default: every method that can fit
@@ -142,20 +144,13 @@ def run_fancy(args: argparse.Namespace) -> int:
         checkpoints=checkpoints,
         hyperparameters=args.hyperparameters,
     )
-    print(
-        f"fancy-gym: {len(jobs)} trials ({', '.join(args.envs)}; {', '.join(args.methods)}; "
-        f"profile {args.profile}, {args.budget} real episodes each) -> {args.out}",
-        file=sys.stderr,
-    )
-    summary = run_sweep(
+    summary = run_jobs(
         run_job,
         jobs,
-        workers=args.workers,
-        dask_scheduler=args.dask_scheduler,
-        progress=not args.no_progress,
+        args,
+        f"fancy-gym: {len(jobs)} trials ({', '.join(args.envs)}; {', '.join(args.methods)}; "
+        f"profile {args.profile}, {args.budget} real episodes each) -> {args.out}",
     )
-    for failure in summary.failures:
-        print(f"failed: {failure}", file=sys.stderr)
     print(
         f"{summary.done} trials run, {summary.skipped} already done, {summary.failed} failed "
         f"in {summary.seconds:.0f} s",
@@ -216,7 +211,6 @@ def add_arguments(
 def run(args: argparse.Namespace) -> int:
     """Run the trials, then report."""
     from simtune.experiments.pendulum import plan_trials, run_trial
-    from simtune.experiments.sweep import run_sweep
 
     args.out.mkdir(parents=True, exist_ok=True)
     jobs = plan_trials(
@@ -228,14 +222,13 @@ def run(args: argparse.Namespace) -> int:
         storage=not args.no_storage,
         settings=args.settings,
     )
-    print(
+    summary = run_jobs(
+        run_trial,
+        jobs,
+        args,
         f"pendulum: {len(jobs)} trials ({args.trials} per setting, {args.budget} robot "
         f"evaluations each, config {args.config!r}, {args.convention}) -> {args.out}",
-        file=sys.stderr,
     )
-    summary = run_sweep(run_trial, jobs, workers=args.workers, progress=not args.no_progress)
-    for failure in summary.failures:
-        print(f"failed: {failure}", file=sys.stderr)
     report(args.out, [path for _, path in jobs])
     return 1 if summary.failed else 0
 

@@ -5,19 +5,24 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from simtune.cli.common import add_group, add_kind
+
 FORMATS = ("png", "pdf")
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `figures` subcommand and its `toy` target."""
-    parser = subparsers.add_parser(
+    targets = add_group(
+        subparsers,
         "figures",
-        help="regenerate the paper's figures",
+        "regenerate the paper's figures",
         description="Regenerate the paper's figures from the library (no stored results needed).",
+        dest="target",
     )
-    targets = parser.add_subparsers(dest="target", metavar="TARGET", required=True)
-    toy = targets.add_parser(
+    toy = add_kind(
+        targets,
         "toy",
+        run_toy,
         help="the three toy figures: improvement-confidence regions, multi-fidelity queries, "
         "a 1-D S-HCI-GIBO run",
         description="Compute the paper's toy examples and write each figure as PNG and/or PDF.",
@@ -31,7 +36,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         dest="formats",
         help="file formats (default: png pdf)",
     )
-    toy.set_defaults(handler=run_toy)
 
 
 def run_toy(args: argparse.Namespace) -> int:

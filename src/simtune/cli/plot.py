@@ -6,13 +6,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from simtune.cli.common import add_group, add_kind
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `plot` subcommand."""
-    plot = subparsers.add_parser("plot", help="figures and tables from results")
-    kinds = plot.add_subparsers(dest="kind", metavar="KIND", required=True)
-    parser = kinds.add_parser(
+    kinds = add_group(subparsers, "plot", "figures and tables from results")
+    parser = add_kind(
+        kinds,
         "synthetic",
+        run,
         help="within-model figure (2x3 panels), SA table and timing table (CSV, Markdown)",
         description=(
             "Read the result files of one or more `simtune bench synthetic` sweeps and write "
@@ -29,9 +32,10 @@ def register(subparsers: argparse._SubParsersAction) -> None:
             "(for partial sweeps of expensive methods)"
         ),
     )
-    parser.set_defaults(handler=run)
-    fancy = kinds.add_parser(
+    fancy = add_kind(
+        kinds,
         "fancy-gym",
+        run_fancy_gym,
         help="fine-tuning figure (one panel per environment) and table after 25/100/300 episodes",
         description=(
             "Read the trials of `simtune experiment fancy-gym` and write fine_tuning.png/.pdf "
@@ -41,7 +45,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         ),
     )
     _add_directories(fancy, "output directory of `simtune experiment fancy-gym`")
-    fancy.set_defaults(handler=run_fancy_gym)
 
 
 def _add_directories(parser: argparse.ArgumentParser, what: str) -> None:

@@ -6,13 +6,16 @@ import argparse
 import sys
 from pathlib import Path
 
+from simtune.cli.common import add_group, add_kind
+
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `pretrain` subcommand."""
-    pretrain = subparsers.add_parser("pretrain", help="pre-train policies for the experiments")
-    kinds = pretrain.add_subparsers(dest="kind", metavar="KIND", required=True)
-    parser = kinds.add_parser(
+    kinds = add_group(subparsers, "pretrain", "pre-train policies for the experiments")
+    parser = add_kind(
+        kinds,
         "fancy-gym",
+        run,
         help="BBRL-PPO (stable-baselines3 PPO, one step = one episode) on random contexts",
         description=(
             "Pre-train BBRL-PPO on a fancy_gym black-box environment with random contexts and "
@@ -34,7 +37,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     parser.add_argument("--restart", action="store_true", help="ignore an existing checkpoint")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
-    parser.set_defaults(handler=run)
 
 
 def run(args: argparse.Namespace) -> int:

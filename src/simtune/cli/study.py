@@ -19,6 +19,8 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
+from simtune.cli.common import add_group, add_kind
+
 EXIT_ERROR = 1
 EXIT_BUDGET = 3
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
@@ -26,13 +28,14 @@ STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 def register(subparsers: argparse._SubParsersAction) -> None:
     """Add the `study` subcommand and its actions."""
-    parser = subparsers.add_parser(
+    actions = add_group(
+        subparsers,
         "study",
-        help="persistent studies for real-robot tuning (ask/tell across sessions)",
+        "persistent studies for real-robot tuning (ask/tell across sessions)",
         description="Every ask and tell is committed to an SQLite file, so a study survives "
         "crashes and can be driven by hand (ask/tell) or by an evaluator command (run).",
+        dest="action",
     )
-    actions = parser.add_subparsers(dest="action", metavar="ACTION", required=True)
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument(
         "--storage",
@@ -49,9 +52,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     common.add_argument("--json", action="store_true", help="machine-readable output")
 
     def action(name: str, handler: Callable[[argparse.Namespace], int], text: str) -> Any:
-        sub = actions.add_parser(name, parents=[common], help=text, description=text)
-        sub.set_defaults(handler=lambda args: _guarded(handler, args))
-        return sub
+        return add_kind(
+            actions,
+            name,
+            lambda args: _guarded(handler, args),
+            help=text,
+            description=text,
+            parents=[common],
+        )
 
     create = action("create", _create, "create a study from a TOML configuration")
     create.add_argument("name", metavar="NAME")
