@@ -8,11 +8,13 @@ the box (x0 inside it), and closed forms of the noise streams.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 import pytest
 
 from simtune.errors import ShapeError
-from simtune.tasks.protocol import SimulatorOnly, Task, check_task
+from simtune.tasks.protocol import SimulatorOnly, Switch, Task, check_task
 from simtune.tasks.registry import TASKS, TaskEntry, make_task, register_task
 
 NAMES = sorted(TASKS)
@@ -153,3 +155,18 @@ def test_registry_rejects_unknown_and_duplicate_names() -> None:
         make_task("nope")
     with pytest.raises(ValueError, match="already registered"):
         register_task("pendulum", TaskEntry("x:y", "dup"))
+
+
+def test_a_switch_returns_its_choices_maps_its_earlier_names_and_names_itself_in_errors() -> None:
+    colour: Switch[Literal["red", "blue"]] = Switch(
+        "colour", Literal["red", "blue"], {"crimson": "red"}
+    )
+    assert [colour.check(v) for v in ("red", "blue", "crimson")] == ["red", "blue", "red"]
+    with pytest.raises(
+        ValueError,
+        match=r"^colour must be one of \('red', 'blue'\) \(earlier spellings accepted: "
+        r"'crimson' for 'red'\), got 'green'$",
+    ):
+        colour.check("green")
+    with pytest.raises(ValueError, match=r"^shade must be one of \('dark',\), got 'red'$"):
+        Switch("shade", Literal["dark"]).check("red")

@@ -20,13 +20,16 @@ The generic trial runner (:func:`simtune.experiments.trials.run_trial`) needs no
 from __future__ import annotations
 
 from collections.abc import Mapping
-from typing import Any, Protocol, get_args, runtime_checkable
+from dataclasses import dataclass, field
+from typing import Any, Generic, Protocol, TypeVar, get_args, runtime_checkable
 
 import numpy as np
 
 from simtune.errors import ShapeError
 
 DIRECTIONS = ("maximize", "minimize")
+
+_Choice = TypeVar("_Choice", bound=str)
 
 
 def check_choice(
@@ -50,6 +53,30 @@ def check_choice(
         old = ", ".join(f"{key!r} for {target!r}" for key, target in aliases.items())
         accepted = f" (earlier spellings accepted: {old})"
     raise ValueError(f"{name} must be one of {allowed}{accepted}, got {value!r}")
+
+
+@dataclass(frozen=True)
+class Switch(Generic[_Choice]):
+    """A named task switch: one value of a `Literal` type, with the earlier names it accepts.
+
+    Attributes:
+        name: What an error calls the switch (e.g. ``"dmp"``).
+        choices: The `Literal` type of its values.
+        aliases: Earlier names (in result files and configurations written before a rename),
+            each mapped to the choice it now means.
+    """
+
+    name: str
+    choices: Any
+    aliases: dict[str, _Choice] = field(default_factory=dict)
+
+    def check(self, value: object) -> _Choice:
+        """Return the canonical choice: `value` itself, or the choice an earlier name now means.
+
+        Raises:
+            ValueError: For any other value, naming the switch, its choices and its aliases.
+        """
+        return check_choice(value, self.choices, self.name, self.aliases)
 
 
 @runtime_checkable

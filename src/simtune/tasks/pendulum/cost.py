@@ -20,10 +20,11 @@ import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
 from simtune.tasks.pendulum.policy import OMEGA
-from simtune.tasks.protocol import check_choice
+from simtune.tasks.protocol import Switch
 
 __all__ = [
     "COST_FORM_ALIASES",
+    "COST_FORM_SWITCH",
     "FALL_PENALTY",
     "HOME",
     "X_WEIGHT",
@@ -37,8 +38,13 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 CostForm = Literal["l1", "euclidean"]
-COST_FORM_ALIASES: dict[str, CostForm] = {"paper": "l1", "reference": "euclidean"}
-"""Earlier names of the cost forms (in result files and configurations written before)."""
+COST_FORM_SWITCH: Switch[CostForm] = Switch(
+    "cost", CostForm, {"paper": "l1", "reference": "euclidean"}
+)
+"""The ``cost`` switch: :func:`check_cost_form` returns the canonical form of a form or of an
+earlier name (:data:`COST_FORM_ALIASES`, in files and configurations written before)."""
+COST_FORM_ALIASES = COST_FORM_SWITCH.aliases
+check_cost_form = COST_FORM_SWITCH.check
 
 HOME: Array = np.array([0.5, 0.0])
 """Base home position (x0, y0) [m]: the LQR's set point and the centre of the reference."""
@@ -52,18 +58,6 @@ _AXIS_WEIGHTS = np.array([X_WEIGHT, 1.0])
 FALL_PENALTY: float = 10.0
 """Added once to the cost of a fallen rollout: about 3x the zero-weight cost 3.0558, so a fall is
 always worse than doing nothing, however well the pole tracked before it fell."""
-
-
-def check_cost_form(form: object) -> CostForm:
-    """Return the canonical cost form, ``"l1"`` or ``"euclidean"``.
-
-    The earlier names ``"paper"`` (for ``"l1"``) and ``"reference"`` (for ``"euclidean"``) are
-    accepted and returned as the new ones (:data:`COST_FORM_ALIASES`).
-
-    Raises:
-        ValueError: For any other value.
-    """
-    return check_choice(form, CostForm, "cost", COST_FORM_ALIASES)
 
 
 def reference_trajectory(times: Array) -> Array:

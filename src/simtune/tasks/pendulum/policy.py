@@ -21,10 +21,11 @@ import numpy as np
 import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
-from simtune.tasks.protocol import check_choice
+from simtune.tasks.protocol import Switch
 
 __all__ = [
     "DMP_FORM_ALIASES",
+    "DMP_FORM_SWITCH",
     "EPISODE_LENGTH",
     "N_BASIS",
     "N_STEPS",
@@ -46,8 +47,13 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 DmpForm = Literal["normalized", "published"]
-DMP_FORM_ALIASES: dict[str, DmpForm] = {"paper": "normalized", "reference": "published"}
-"""Earlier names of the DMP forms (in result files and configurations written before)."""
+DMP_FORM_SWITCH: Switch[DmpForm] = Switch(
+    "dmp", DmpForm, {"paper": "normalized", "reference": "published"}
+)
+"""The ``dmp`` switch: :func:`check_dmp_form` returns the canonical form of a form or of an
+earlier name (:data:`DMP_FORM_ALIASES`, in files and configurations written before)."""
+DMP_FORM_ALIASES = DMP_FORM_SWITCH.aliases
+check_dmp_form = DMP_FORM_SWITCH.check
 
 N_BASIS: int = 12
 """Basis functions per axis."""
@@ -106,18 +112,6 @@ REFERENCE_SAFE_BOX = PUBLISHED_SAFE_BOX
 """Earlier name of :data:`PUBLISHED_SAFE_BOX`."""
 REFERENCE_SEARCH_BOX = PUBLISHED_SEARCH_BOX
 """Earlier name of :data:`PUBLISHED_SEARCH_BOX`."""
-
-
-def check_dmp_form(form: object) -> DmpForm:
-    """Return the canonical DMP form, ``"normalized"`` or ``"published"``.
-
-    The earlier names ``"paper"`` (for ``"normalized"``) and ``"reference"`` (for
-    ``"published"``) are accepted and returned as the new ones (:data:`DMP_FORM_ALIASES`).
-
-    Raises:
-        ValueError: For any other value.
-    """
-    return check_choice(form, DmpForm, "dmp", DMP_FORM_ALIASES)
 
 
 def time_grid() -> Array:

@@ -9,6 +9,9 @@ the published smoothing noise), with its own lengthscales, shared by its gap. do
 lists every difference. (The earlier keyword ``mode=`` and values ``"reference"`` /
 ``"corrected"`` are still accepted.)
 
+The package exports the public names (``__all__``) of its modules ``generation``,
+``lengthscales`` and ``objective``.
+
 Example:
     >>> objective = make_objective(4, index=0, seed=0, generator="exact")
     >>> sa = objective.solution_accuracy(objective.f([0.5] * 4))
@@ -16,58 +19,9 @@ Example:
 
 from __future__ import annotations
 
-from simtune.tasks.synthetic.generation import (
-    N_OPTIMIZER_STARTS,
-    N_POINTS,
-    PRIOR_JITTER,
-    PUBLISHED_SMOOTHING_NOISE,
-    REFERENCE_SMOOTHING_NOISE,
-    make_objective,
-    make_objectives,
-    sobol_points,
-)
-from simtune.tasks.synthetic.lengthscales import (
-    DIMENSIONS,
-    lengthscale_bounds,
-    mean_distance,
-    mean_lengthscale,
-    sample_lengthscales,
-)
-from simtune.tasks.synthetic.objective import (
-    GAP_OUTPUTSCALE,
-    GENERATOR_ALIASES,
-    NOISE_STD,
-    OUTPUTSCALE,
-    Generator,
-    Mode,
-    SourceName,
-    SyntheticObjective,
-    ThetaLike,
-    check_generator,
-)
+from simtune.tasks.synthetic import generation, lengthscales, objective
+from simtune.tasks.synthetic.generation import *  # noqa: F403
+from simtune.tasks.synthetic.lengthscales import *  # noqa: F403
+from simtune.tasks.synthetic.objective import *  # noqa: F403
 
-__all__ = [
-    "DIMENSIONS",
-    "GAP_OUTPUTSCALE",
-    "GENERATOR_ALIASES",
-    "NOISE_STD",
-    "N_OPTIMIZER_STARTS",
-    "N_POINTS",
-    "OUTPUTSCALE",
-    "PRIOR_JITTER",
-    "PUBLISHED_SMOOTHING_NOISE",
-    "REFERENCE_SMOOTHING_NOISE",
-    "Generator",
-    "Mode",
-    "SourceName",
-    "SyntheticObjective",
-    "ThetaLike",
-    "check_generator",
-    "lengthscale_bounds",
-    "make_objective",
-    "make_objectives",
-    "mean_distance",
-    "mean_lengthscale",
-    "sample_lengthscales",
-    "sobol_points",
-]
+__all__ = [*generation.__all__, *lengthscales.__all__, *objective.__all__]

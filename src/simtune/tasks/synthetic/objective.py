@@ -19,13 +19,14 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from simtune.tasks.protocol import check_choice
+from simtune.tasks.protocol import Switch
 from simtune.tasks.synthetic.kernel import KernelExpansion
 from simtune.tasks.synthetic.lengthscales import check_dimension
 
 __all__ = [
     "GAP_OUTPUTSCALE",
     "GENERATOR_ALIASES",
+    "GENERATOR_SWITCH",
     "MEAN_SQUARE_POINTS",
     "NOISE_STD",
     "OUTPUTSCALE",
@@ -40,8 +41,16 @@ __all__ = [
 
 Array = npt.NDArray[np.float64]
 Generator = Literal["published", "exact"]
-GENERATOR_ALIASES: dict[str, Generator] = {"reference": "published", "corrected": "exact"}
-"""Earlier names of the generators (the ``mode`` of result files written before the rename)."""
+GENERATOR_SWITCH: Switch[Generator] = Switch(
+    "generator", Generator, {"reference": "published", "corrected": "exact"}
+)
+"""The ``generator`` switch: :func:`check_generator` returns the canonical generator of a
+generator or of an earlier name (:data:`GENERATOR_ALIASES`, the ``mode`` of files written before
+the rename)."""
+GENERATOR_ALIASES = GENERATOR_SWITCH.aliases
+check_generator = GENERATOR_SWITCH.check
+check_mode = check_generator
+"""Earlier name of :func:`check_generator`."""
 Mode = Generator
 """Earlier name of :data:`Generator`."""
 SourceName = Literal["real", "sim"]
@@ -58,22 +67,6 @@ MEAN_SQUARE_POINTS: int = 4096
 
 GAP_OUTPUTSCALE: float = 0.2
 """Prior variance of the gap (20 % of ``f``'s; a gap std of about 0.447 a priori)."""
-
-
-def check_generator(generator: object) -> Generator:
-    """Return the canonical generator, ``"published"`` or ``"exact"``.
-
-    The earlier names ``"reference"`` (for ``"published"``) and ``"corrected"`` (for
-    ``"exact"``) are accepted and returned as the new ones (:data:`GENERATOR_ALIASES`).
-
-    Raises:
-        ValueError: For any other value.
-    """
-    return check_choice(generator, Generator, "generator", GENERATOR_ALIASES)
-
-
-check_mode = check_generator
-"""Earlier name of :func:`check_generator`."""
 
 
 def resolve_generator(
