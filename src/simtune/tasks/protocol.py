@@ -24,10 +24,14 @@ from dataclasses import dataclass, field
 from typing import Any, Generic, Protocol, TypeVar, get_args, runtime_checkable
 
 import numpy as np
+import numpy.typing as npt
 
 from simtune.errors import ShapeError
 
 DIRECTIONS = ("maximize", "minimize")
+
+#: A float64 array: the arrays of the tasks' maths.
+Array = npt.NDArray[np.float64]
 
 _Choice = TypeVar("_Choice", bound=str)
 

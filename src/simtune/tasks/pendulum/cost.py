@@ -13,14 +13,12 @@ Notation:
 
 from __future__ import annotations
 
-from typing import Literal
-
 import numpy as np
-import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
 from simtune.tasks.pendulum.policy import OMEGA
-from simtune.tasks.protocol import Switch
+from simtune.tasks.protocol import Array
+from simtune.tasks.switches import COST_FORM_SWITCH, CostForm
 
 __all__ = [
     "COST_FORM_ALIASES",
@@ -36,14 +34,8 @@ __all__ = [
     "tracking_cost",
 ]
 
-Array = npt.NDArray[np.float64]
-CostForm = Literal["l1", "euclidean"]
-COST_FORM_SWITCH: Switch[CostForm] = Switch(
-    "cost", CostForm, {"paper": "l1", "reference": "euclidean"}
-)
-"""The ``cost`` switch: :func:`check_cost_form` returns the canonical form of a form or of an
-earlier name (:data:`COST_FORM_ALIASES`, in files and configurations written before)."""
 COST_FORM_ALIASES = COST_FORM_SWITCH.aliases
+"""Earlier names of the ``cost`` switch (:mod:`simtune.tasks.switches`)."""
 check_cost_form = COST_FORM_SWITCH.check
 
 HOME: Array = np.array([0.5, 0.0])

@@ -18,8 +18,9 @@ Notation (one axis; the two horizontal axes share the same equations):
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
 import scipy.linalg
+
+from simtune.tasks.protocol import Array
 
 __all__ = [
     "CONTROL_PERIOD",
@@ -30,7 +31,6 @@ __all__ = [
     "zoh_discretize",
 ]
 
-Array = npt.NDArray[np.float64]
 
 GRAVITY: float = 9.81
 """Gravitational acceleration g [m/s²]."""

@@ -55,10 +55,10 @@ import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD, GRAVITY, linear_plant, zoh_discretize
 from simtune.tasks.pendulum.worlds import PendulumWorld
+from simtune.tasks.protocol import Array
 
 __all__ = ["TRACE_FIELDS", "Plant", "Sensor", "plant_parameters", "sensor_parameters", "simulate"]
 
-Array = npt.NDArray[np.float64]
 _Function = TypeVar("_Function", bound=Callable[..., Any])
 
 TRACE_FIELDS: tuple[str, ...] = ("tip", "base", "angles", "command", "feedforward")

@@ -15,13 +15,13 @@ folded in) does not depend on θ, so it is built once per form and a = M w.
 from __future__ import annotations
 
 import functools
-from typing import Literal
 
 import numpy as np
 import numpy.typing as npt
 
 from simtune.tasks.pendulum.dynamics import CONTROL_PERIOD
-from simtune.tasks.protocol import Switch
+from simtune.tasks.protocol import Array
+from simtune.tasks.switches import DMP_FORM_SWITCH, DmpForm
 
 __all__ = [
     "DMP_FORM_ALIASES",
@@ -45,14 +45,8 @@ __all__ = [
     "time_grid",
 ]
 
-Array = npt.NDArray[np.float64]
-DmpForm = Literal["normalized", "published"]
-DMP_FORM_SWITCH: Switch[DmpForm] = Switch(
-    "dmp", DmpForm, {"paper": "normalized", "reference": "published"}
-)
-"""The ``dmp`` switch: :func:`check_dmp_form` returns the canonical form of a form or of an
-earlier name (:data:`DMP_FORM_ALIASES`, in files and configurations written before)."""
 DMP_FORM_ALIASES = DMP_FORM_SWITCH.aliases
+"""Earlier names of the ``dmp`` switch (:mod:`simtune.tasks.switches`)."""
 check_dmp_form = DMP_FORM_SWITCH.check
 
 N_BASIS: int = 12

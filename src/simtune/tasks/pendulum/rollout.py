@@ -49,11 +49,10 @@ from simtune.tasks.pendulum.policy import (
     time_grid,
 )
 from simtune.tasks.pendulum.worlds import PendulumWorld, WorldName, resolve_world
-from simtune.tasks.protocol import check_choice
+from simtune.tasks.protocol import Array, check_choice
 
 __all__ = ["ModelKind", "Rollout", "SeedLike", "rollout", "rollout_cost"]
 
-Array = npt.NDArray[np.float64]
 ModelKind = Literal["nonlinear", "linear"]
 SeedLike = (
     int

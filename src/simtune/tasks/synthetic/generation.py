@@ -23,11 +23,11 @@ from dataclasses import dataclass, replace
 from enum import IntEnum
 
 import numpy as np
-import numpy.typing as npt
 import scipy.linalg
 import scipy.optimize
 import torch
 
+from simtune.tasks.protocol import Array
 from simtune.tasks.synthetic.kernel import KernelExpansion, prior_cholesky, unit_kernel_matrix
 from simtune.tasks.synthetic.lengthscales import (
     check_count,
@@ -54,7 +54,6 @@ __all__ = [
 ]
 
 logger = logging.getLogger(__name__)
-Array = npt.NDArray[np.float64]
 
 N_POINTS: int = 1000
 """Support points (and prior-sample size) per objective."""

@@ -19,11 +19,11 @@ Notation:
 from __future__ import annotations
 
 import numpy as np
-import numpy.typing as npt
+
+from simtune.tasks.protocol import Array
 
 __all__ = ["KernelExpansion", "prior_cholesky", "unit_kernel_matrix"]
 
-Array = npt.NDArray[np.float64]
 
 _CHUNK_ROWS = 2048
 """Query rows per kernel block: bounds the `P x N` temporary at 16 MiB for ``N = 1000``."""

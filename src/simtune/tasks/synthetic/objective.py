@@ -19,7 +19,8 @@ import numpy as np
 import numpy.typing as npt
 import torch
 
-from simtune.tasks.protocol import Switch
+from simtune.tasks.protocol import Array
+from simtune.tasks.switches import GENERATOR_SWITCH, Generator
 from simtune.tasks.synthetic.kernel import KernelExpansion
 from simtune.tasks.synthetic.lengthscales import check_dimension
 
@@ -39,15 +40,8 @@ __all__ = [
     "check_mode",
 ]
 
-Array = npt.NDArray[np.float64]
-Generator = Literal["published", "exact"]
-GENERATOR_SWITCH: Switch[Generator] = Switch(
-    "generator", Generator, {"reference": "published", "corrected": "exact"}
-)
-"""The ``generator`` switch: :func:`check_generator` returns the canonical generator of a
-generator or of an earlier name (:data:`GENERATOR_ALIASES`, the ``mode`` of files written before
-the rename)."""
 GENERATOR_ALIASES = GENERATOR_SWITCH.aliases
+"""Earlier names of the ``generator`` switch (:mod:`simtune.tasks.switches`)."""
 check_generator = GENERATOR_SWITCH.check
 check_mode = check_generator
 """Earlier name of :func:`check_generator`."""
