@@ -342,6 +342,11 @@ def test_plot_merges_directories_and_compares_common_objectives(tmp_path: Path) 
     timing = {row["method"]: row for row in timing_table(records)}
     assert timing["ars"]["jobs"] == 3 and timing["gibo[corrected]"]["jobs"] == 1
     assert timing["ars"]["max s/job"] >= timing["ars"]["mean s/job"] > 0
+    # CPU seconds of the worker process: positive, and no more than the wall time (one thread).
+    for record in records:
+        assert 0 < record["cpu_seconds"] <= record["wall_time"] + 0.05
+    cpu = np.mean([r["cpu_seconds"] for r in records if r["label"] == "ars"])
+    assert timing["ars"]["mean CPU s/job"] == pytest.approx(cpu)
     out = tmp_path / "merged"
     done = subprocess.run(
         [
@@ -419,8 +424,8 @@ def test_estimate_projects_cpu_hours_from_measured_jobs_and_runs_nothing(tmp_pat
     jobs = plan(["ars", "gibo"], [4], 2, [0], 10, conventions=["corrected"])
     run_sweep(run_job, jobs_with_paths(jobs, measured), workers=1, progress=False)
     records = load_records(measured)
-    seconds = {
-        label: np.mean([r["wall_time"] for r in records if r["label"] == label])
+    seconds = {  # the estimate uses CPU seconds where the records have them
+        label: np.mean([r["cpu_seconds"] for r in records if r["label"] == label])
         for label in ("ars", "gibo[corrected]")
     }
     before = sorted(p.name for p in measured.rglob("*"))

@@ -58,10 +58,12 @@ def write_table(rows: Sequence[Mapping[str, Any]], csv_path: Path, markdown_path
 
 
 def markdown_table(rows: Sequence[Mapping[str, Any]], digits: int = 3) -> str:
-    """Rows as a GitHub Markdown table (floats with `digits` decimals)."""
+    """Rows as a GitHub Markdown table (floats with `digits` decimals; None and non-finite as –)."""
     columns = list(rows[0])
 
     def cell(value: Any) -> str:
+        if value is None:
+            return "–"
         if isinstance(value, float):
             return "–" if not np.isfinite(value) else f"{value:.{digits}f}"
         return str(value)

@@ -71,10 +71,13 @@ def execute(
     torch.set_num_threads(1)
     target = Path(path)
     error_path = target.with_name(target.name.removesuffix(".json") + ERROR_SUFFIX)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     try:
         record = runner(job)
         record["wall_time"] = time.perf_counter() - start
+        # CPU seconds of the worker process: what the job costs on any machine, however loaded
+        # (exact for the local pool, one job per process at a time).
+        record["cpu_seconds"] = time.process_time() - cpu_start
         write_json_atomic(target, record)
         if error_path.exists():
             error_path.unlink()

@@ -453,23 +453,35 @@ def common_objectives(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
 
 
 def timing_table(records: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Mean and maximum wall seconds per job, and the CPU total, per (method label, dimension)."""
-    seconds: dict[tuple[str, int], list[float]] = {}
+    """Seconds per job per (method label, dimension): mean and maximum wall time, the mean CPU
+    time when every job has it (`cpu_seconds`, written by the sweep since it was added; else
+    None), and the total in CPU minutes (CPU seconds where recorded, else wall)."""
+    wall: dict[tuple[str, int], list[float]] = {}
+    cpu: dict[tuple[str, int], list[float | None]] = {}
     for record in records:
-        wall = record.get("wall_time", record.get("optimizer_seconds"))
-        if wall is not None:
-            seconds.setdefault((record["label"], record["job"]["dim"]), []).append(float(wall))
-    return [
-        {
-            "method": label,
-            "d": dim,
-            "jobs": len(values),
-            "mean s/job": float(np.mean(values)),
-            "max s/job": float(np.max(values)),
-            "total CPU min": float(np.sum(values)) / 60.0,
-        }
-        for (label, dim), values in sorted(seconds.items(), key=lambda i: (i[0][1], i[0][0]))
-    ]
+        seconds = record.get("wall_time", record.get("optimizer_seconds"))
+        if seconds is None:
+            continue
+        key = (record["label"], record["job"]["dim"])
+        wall.setdefault(key, []).append(float(seconds))
+        cpu.setdefault(key, []).append(record.get("cpu_seconds"))
+    rows = []
+    for (label, dim), values in sorted(wall.items(), key=lambda i: (i[0][1], i[0][0])):
+        measured = cpu[(label, dim)]
+        complete = all(value is not None for value in measured)
+        total = [w if c is None else float(c) for w, c in zip(values, measured, strict=True)]
+        rows.append(
+            {
+                "method": label,
+                "d": dim,
+                "jobs": len(values),
+                "mean s/job": float(np.mean(values)),
+                "max s/job": float(np.max(values)),
+                "mean CPU s/job": float(np.mean(measured)) if complete else None,
+                "total CPU min": float(np.sum(total)) / 60.0,
+            }
+        )
+    return rows
 
 
 def _stack(curves: list[np.ndarray]) -> np.ndarray:
@@ -510,7 +522,8 @@ TIMING_TABLE_BUDGET = 200
 def measured_times(
     paths: Iterable[Path], *, table_budget: int = TIMING_TABLE_BUDGET
 ) -> dict[tuple[str, int], tuple[float, int, int]]:
-    """Measured seconds per job by (method label, dimension): `(mean, jobs, budget)`.
+    """Measured seconds per job by (method label, dimension): `(mean, jobs, budget)`, in CPU
+    seconds where the records or the table have them (else wall seconds).
 
     Each path is a result directory (its job records are read) or a timing table written by
     :func:`timing_table` (`time.csv`, or the markdown `time.md`), whose jobs are taken to have
@@ -526,7 +539,9 @@ def measured_times(
             for file in sorted(path.rglob("*.json")):
                 try:
                     record = json.loads(file.read_text())
-                    wall = record.get("wall_time", record.get("optimizer_seconds"))
+                    wall = record.get(
+                        "cpu_seconds", record.get("wall_time", record.get("optimizer_seconds"))
+                    )
                     key = (record["label"], int(record["job"]["dim"]), int(record["job"]["budget"]))
                 except (ValueError, KeyError, TypeError):
                     continue  # not a job record
@@ -536,8 +551,9 @@ def measured_times(
                 found[(label, dim)] = (float(np.mean(values)), len(values), budget)
         elif path.is_file():
             for row in _table_rows(path):
+                cpu = row.get("mean CPU s/job") or ""
                 found[(row["method"], int(row["d"]))] = (
-                    float(row["mean s/job"]),
+                    float(cpu if cpu not in ("", "–", "None", "nan") else row["mean s/job"]),
                     int(row["jobs"]),
                     table_budget,
                 )
