@@ -118,9 +118,47 @@ def test_s_hci_gibo_defaults_the_gap_and_beta_from_the_fitted_prior() -> None:
     gap = optimizer.simulators["sim"]
     assert np.allclose(gap.lengthscale, prior.search_lengthscale)
     assert gap.outputscale == pytest.approx(prior.gap_outputscale)
-    assert gap.noise == pytest.approx(prior.sim_noise)
+    # The simulator is deterministic: its fitted noise is far below the floor 1e-3 · σ_f², so
+    # its observations in the model get the floor (and the model holds that noise).
+    assert prior.sim_noise < 1e-4 * prior.outputscale
+    assert gap.noise == pytest.approx(1e-3 * prior.outputscale)
+    assert float(optimizer.model.noise[1]) == pytest.approx(gap.noise)
+    assert prior.optimizer_kwargs("s-hci-gibo")["sim_noise"] == pytest.approx(gap.noise)
     trace = prior.outputscale * np.sum(prior.search_lengthscale**-2.0)
     assert optimizer.beta == pytest.approx(1e-3 * trace)
+
+
+def test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs() -> None:
+    def fitted(**keywords):
+        optimizer = SHCIGIBO(
+            X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=15, **keywords
+        )
+        simtune.optimize(optimizer, make_real(0.0), sim=sim, budget=1)
+        return optimizer
+
+    legacy = fitted(sim_noise_floor=1e-6)
+    prior = legacy.prior
+    # The earlier rule: the fitted simulator noise, floored at 1e-6 · σ_f² only.
+    assert legacy.simulators["sim"].noise == pytest.approx(prior.sim_noise)
+    assert prior.sim_model_noise(0.0) == prior.sim_noise
+    assert prior.sim_model_noise(0.5) == pytest.approx(0.5 * prior.outputscale)
+    # A stated simulator noise wins over the floor.
+    assert fitted(sim_noise=0.3).simulators["sim"].noise == pytest.approx(0.3)
+    # A configuration stored before the key existed is rebuilt with the earlier floor ...
+    config = fitted().config()
+    assert config["sim_noise_floor"] == pytest.approx(1e-3)
+    del config["sim_noise_floor"]
+    assert SHCIGIBO.from_config(config).settings.sim_noise_floor == pytest.approx(1e-6)
+    # ... and then runs exactly as the legacy optimizer.
+    rebuilt = SHCIGIBO.from_config(config)
+    simtune.optimize(rebuilt, make_real(0.0), sim=sim, budget=1)
+    assert float(rebuilt.model.noise[1]) == pytest.approx(prior.sim_noise)
+    assert [q.theta.tolist() for q, _ in rebuilt.history] == [
+        q.theta.tolist() for q, _ in legacy.history
+    ]
+    for bad in (-1e-3, float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="sim_noise_floor must be a finite fraction"):
+            SHCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", sim_noise_floor=bad)
 
 
 def test_bad_settings_are_rejected_with_clear_errors() -> None:

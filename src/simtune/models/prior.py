@@ -18,6 +18,7 @@ What is derived from the fit (`Prior.optimizer_kwargs`, documented in docs/devia
     noise (robot, initial)              max(σ_n² of the simulator, NOISE_FLOOR · σ_f²); the robot's
                                         own noise is re-estimated from real data as it arrives
     reality gap K_m (S-HCI-GIBO)        the same lengthscales, GAP_FRACTION · σ_f²
+    simulator noise (S-HCI-GIBO)        max(σ_n² of the simulator, SIM_NOISE_FLOOR · σ_f²)
     δ (query half-width)                DELTA_FACTOR · mean(l)
     η                                   unchanged: with the normalized step (the default) it is
                                         already a fraction of the lengthscale
@@ -48,6 +49,9 @@ GAP_FRACTION = 0.2
 DELTA_FACTOR = 0.5
 #: Initial robot noise is at least NOISE_FLOOR · σ_f² (a deterministic simulator fits σ_n² ≈ 0).
 NOISE_FLOOR = 1e-3
+#: The simulator's observations in S-HCI-GIBO's model have noise at least SIM_NOISE_FLOOR · σ_f²
+#: (`Prior.sim_model_noise`): the robot's floor.
+SIM_NOISE_FLOOR = NOISE_FLOOR
 #: Design points per dimension when `n` is not given (and at least MIN_DESIGN points).
 POINTS_PER_DIMENSION = 10
 MIN_DESIGN = 10
@@ -108,8 +112,21 @@ class Prior:
 
     @property
     def sim_noise(self) -> float:
-        """Simulator noise variance used in a multi-source model (floored for Cholesky)."""
+        """The simulator's own noise variance, as fitted (floored at 1e-6 · σ_f² for
+        Cholesky): what the differences real − sim carry from the simulator (:func:`fit_gap`)."""
         return max(self.noise, 1e-6 * self.outputscale)
+
+    def sim_model_noise(self, floor: float = SIM_NOISE_FLOOR) -> float:
+        """Noise variance of the simulator's observations in S-HCI-GIBO's model:
+        max(σ_n² of the simulator, floor · σ_f²).
+
+        A deterministic simulator fits σ_n² ≈ 0, but the SE prior is not exact for it: with
+        (near) zero noise the model interpolates hundreds of simulator values exactly and its
+        gradient belief near θ* follows their fine structure. The default floor is the robot's
+        (`NOISE_FLOOR`); `floor=1e-6` is the earlier rule (S-HCI-GIBO studies stored before
+        `sim_noise_floor` existed replay with it).
+        """
+        return max(self.sim_noise, float(floor) * self.outputscale)
 
     @property
     def delta(self) -> float:
@@ -139,7 +156,7 @@ class Prior:
             kwargs.update(
                 sim_lengthscale=self.search_lengthscale.tolist(),
                 sim_outputscale=self.gap_outputscale,
-                sim_noise=self.sim_noise,
+                sim_noise=self.sim_model_noise(),
             )
         elif method not in ("gibo", "hci-gibo"):
             raise ValueError(f"method must be 'gibo', 'hci-gibo' or 's-hci-gibo', got {method!r}")

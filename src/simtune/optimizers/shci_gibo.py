@@ -23,6 +23,7 @@ simulator only).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
@@ -32,8 +33,12 @@ import torch
 
 from simtune.models.gp import MultiSourceDerivativeGP
 from simtune.models.kernels import DTYPE, SEKernel
+from simtune.models.prior import SIM_NOISE_FLOOR
 from simtune.optimizers.base import check_bounds
 from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, GIBOConfig, HCIGIBOConfig
+
+#: The simulator-noise floor (× σ_f²) of studies stored before `sim_noise_floor` existed.
+LEGACY_SIM_NOISE_FLOOR = 1e-6
 
 GAP_PLACEMENTS = ("sim", "real")
 #: hyperparameters="simulator": β = BETA_FRACTION · σ_f² Σ_j 1/l_j² (the prior trace of Σ').
@@ -82,6 +87,7 @@ class SHCIGIBOConfig(HCIGIBOConfig):
     sim_lengthscale: Any = None
     sim_outputscale: float | None = None
     sim_noise: float | None = None
+    sim_noise_floor: float = SIM_NOISE_FLOOR
     simulators: Mapping[str, SimulatorPrior | Mapping[str, Any]] | None = None
     beta: float | None = None
     max_sim_queries_per_step: int | None = None
@@ -108,6 +114,10 @@ class SHCIGIBOConfig(HCIGIBOConfig):
         if self.hyperparameters not in ("fixed", "simulator"):
             raise ValueError(
                 "S-HCI-GIBO supports hyperparameters='fixed' or 'simulator' only (no MAP refit)"
+            )
+        if not (math.isfinite(self.sim_noise_floor) and self.sim_noise_floor >= 0):
+            raise ValueError(
+                f"sim_noise_floor must be a finite fraction >= 0, got {self.sim_noise_floor!r}"
             )
         if self.beta is not None and not self.beta >= 0:
             raise ValueError(f"beta must be non-negative, got {self.beta}")
@@ -141,7 +151,11 @@ class SHCIGIBO(HCIGIBO):
     Args:
         sim_lengthscale: gap lengthscales for a single simulator named "sim".
         sim_outputscale: gap variance σ_m² for that simulator.
-        sim_noise: its noise variance (default: `noise`).
+        sim_noise: its noise variance (default: `noise`; with hyperparameters="simulator",
+            max(fitted simulator noise, sim_noise_floor · σ_f²)).
+        sim_noise_floor: with hyperparameters="simulator" and no stated simulator noise, the
+            simulator's observations get noise at least this fraction of the fitted σ_f²
+            (default 1e-3, the robot's floor; :meth:`simtune.models.prior.Prior.sim_model_noise`).
         simulators: instead of the three above, {name: SimulatorPrior} for one or more
             simulators (cheapest first by `cost`).
         beta: SimToReal threshold β (default 1.0; with hyperparameters="simulator",
@@ -157,6 +171,16 @@ class SHCIGIBO(HCIGIBO):
     method = "s-hci-gibo"
     Config = SHCIGIBOConfig
     settings: SHCIGIBOConfig
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> SHCIGIBO:
+        """A fresh optimizer from `config()` output; a configuration stored before
+        `sim_noise_floor` existed fitted its simulator noise with the floor 1e-6 · σ_f² and is
+        rebuilt with it, so old studies replay exactly."""
+        config = dict(config)
+        config.setdefault("sim_noise_floor", LEGACY_SIM_NOISE_FLOOR)
+        return super().from_config(config)  # type: ignore[return-value]
+
     #: The simulator priors once the simulator fit filled them in (hyperparameters="simulator").
     _fitted_priors: dict[str, SimulatorPrior] | None = None
 
@@ -227,7 +251,9 @@ class SHCIGIBO(HCIGIBO):
             fitted[name] = SimulatorPrior(
                 prior.search_lengthscale if stated.lengthscale is None else stated.lengthscale,
                 prior.gap_outputscale if stated.outputscale is None else stated.outputscale,
-                prior.sim_noise if stated.noise is None else stated.noise,
+                prior.sim_model_noise(self.settings.sim_noise_floor)
+                if stated.noise is None
+                else stated.noise,
                 stated.cost,
             )
         self._fitted_priors = fitted
