@@ -105,6 +105,7 @@ def test_mpd_query_maximizes_its_acquisition_and_the_walk_stops_below_the_thresh
         (MPD, {"max_walk_steps": -1}),
         (MinUCB, {"beta": 0.0}),
         (LAMinUCB, {"beta": float("nan")}),
+        (LAMinUCB, {"gradient": "numeric"}),
     ],
 )
 def test_bad_arguments_are_rejected(cls, kwargs) -> None:
@@ -186,3 +187,32 @@ def test_mean_is_checked(mean, extra, message) -> None:
     kwargs = {"lengthscale": 0.3} if not extra else {}
     with pytest.raises(ValueError, match=message):
         MinUCB(np.zeros(2), mean=mean, **kwargs, **extra)
+
+
+# ---------------------------------------------------------------------- gradient="autograd"
+@pytest.mark.parametrize("cls", [MinUCB, LAMinUCB])
+def test_closed_form_and_autograd_gradients_ask_nearly_the_same_points(cls) -> None:
+    """The same bounds and gradients to rounding. Told the same points, the two ask the same
+    to L-BFGS-B's stopping here (~1e-12); flatter bounds move it more (up to ~1e-3 in the
+    pinned cases, which is why the recorded studies keep autograd)."""
+    settings = dict(
+        lengthscale=[0.3, 0.4], bounds=([0, 0], [1, 1]), num_restarts=2, raw_samples=16, seed=4
+    )
+    fast = cls([0.4, 0.6], **settings)
+    slow = cls([0.4, 0.6], gradient="autograd", **settings)
+    assert (fast.gradient, slow.gradient) == ("closed-form", "autograd")
+    for _ in range(10):
+        a, b = fast.ask(), slow.ask()
+        assert (a.source, a.role, a.update) == (b.source, b.role, b.update)
+        np.testing.assert_allclose(a.theta, b.theta, atol=1e-6, rtol=0)
+        fast.tell(a, quadratic(a.theta))
+        slow.tell(b, quadratic(a.theta), theta=a.theta)
+
+
+@pytest.mark.parametrize("cls", [MinUCB, LAMinUCB])
+def test_stored_configurations_without_the_gradient_replay_with_autograd(cls) -> None:
+    config = cls([0.5], lengthscale=0.2).config()
+    assert config["gradient"] == "closed-form"
+    assert cls.from_config(config).gradient == "closed-form"
+    del config["gradient"]  # what a study stored before the argument existed holds
+    assert cls.from_config(config).gradient == "autograd"

@@ -69,7 +69,9 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
     ),
     "mpd": ("mpd", {**GP, **CHEAP}),
     "minucb": ("minucb", {**GP, **CHEAP}),
+    "minucb-autograd": ("minucb", {**GP, **CHEAP, "gradient": "autograd"}),
     "la-minucb": ("la-minucb", {**GP, **CHEAP}),
+    "la-minucb-autograd": ("la-minucb", {**GP, **CHEAP, "gradient": "autograd"}),
 }
 
 

@@ -11,14 +11,29 @@ expectation unchanged and lowers the variance at x deterministically,
 with c = L⁻¹ k(X, ·). The look-ahead bound of a pair (z, x) is μ(x) − β σ_z(x), and the query is
 the z whose best x is highest: max_z max_x [μ(x) − β σ_z(x)], a single maximization over the
 concatenated pair (z, x) (`2d` inputs).
+
+Both bounds also have a closed-form value and gradient in numpy (`value_and_grad`, which
+:func:`simtune.acquisition.optimize.maximize` uses inside L-BFGS-B instead of autograd). With
+κ(p) = k(X, (p, target)) (the cross-covariances with the data, `n`) and u(p) = A⁻¹ κ(p):
+
+    ∂μ(x)/∂κ(x) = α,   ∂σ²(p)/∂κ(p) = −2 u(p),   ∂k_t(x, z)/∂κ(z) = −u(x)  (and z ↔ x)
+    ∂κ_i(p)/∂p = k(X_i, p) Λ⁻¹ (X_i − p)       (per kernel term: K_f, and the target's gap)
+
+and the clamps pass no gradient where they are active (as autograd's `clamp_min` below its
+bound), so both paths are the same function and the same gradient up to rounding.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 import torch
+from scipy.linalg.lapack import dtrtrs
 from torch import Tensor
 
 from simtune.acquisition.gradient_information import _as_candidates
+from simtune.errors import ShapeError
 from simtune.models.gp import MultiSourceDerivativeGP
 
 # Standard deviations are floored (√ has an infinite slope at 0).
@@ -31,12 +46,48 @@ def lower_bound(model: MultiSourceDerivativeGP, candidates: Tensor, beta: float)
     return posterior.mean - beta * posterior.variance.clamp_min(_MIN_VARIANCE).sqrt()
 
 
+class LowerBound:
+    """μ(x) − βσ(x) of the target source as an acquisition (:func:`lower_bound`), with its
+    closed-form gradient (`value_and_grad`)."""
+
+    def __init__(self, model: MultiSourceDerivativeGP, beta: float) -> None:
+        self.model = model
+        self.beta = float(beta)
+        self._cross = _TargetCross(model)
+
+    def __call__(self, candidates: Tensor) -> Tensor:
+        return lower_bound(self.model, candidates, self.beta)
+
+    def value_and_grad(self, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Values (`m`) and their gradients (`m x d`) at the rows of `candidates` (numpy)."""
+        cross = self._cross
+        x = _as_array(candidates, cross.dim)
+        prior = cross.prior
+        if cross.n == 0:
+            values = np.full(
+                x.shape[0], cross.mean - self.beta * np.sqrt(max(prior, _MIN_VARIANCE))
+            )
+            return values, np.zeros_like(x)
+        kappa, terms = cross.covariance(x)
+        w, u = cross.solve(kappa)
+        mean = cross.mean + kappa.T @ cross.alpha
+        var = prior - np.square(w).sum(0)
+        var_pos = np.maximum(var, 0.0)
+        floored = np.maximum(var_pos, _MIN_VARIANCE)
+        std = np.sqrt(floored)
+        # d value / d var (zero where either clamp is active), then through var = prior − κᵀu.
+        slope = -0.5 * self.beta * ((var >= 0.0) & (var_pos >= _MIN_VARIANCE)) / std
+        coefficient = cross.alpha[:, None] - 2.0 * slope * u
+        return mean - self.beta * std, cross.gradient(coefficient, x, terms)
+
+
 class LookAheadBound:
     """μ(x) − β σ_z(x) for each row (z, x) of a `m x 2d` batch (see the module docstring)."""
 
     def __init__(self, model: MultiSourceDerivativeGP, beta: float) -> None:
         self.model = model
         self.beta = float(beta)
+        self._cross = _TargetCross(model)
 
     def __call__(self, pairs: Tensor) -> Tensor:
         model = self.model
@@ -72,6 +123,132 @@ class LookAheadBound:
             var_z.clamp_min(0.0) + model.noise[source]
         )
         return mean_x - self.beta * reduced.clamp_min(_MIN_VARIANCE).sqrt()
+
+    def value_and_grad(self, pairs: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Values (`m`) and their gradients (`m x 2d`) at the rows (z, x) of `pairs` (numpy)."""
+        cross = self._cross
+        d = cross.dim
+        pairs = _as_array(pairs, 2 * d)
+        m = pairs.shape[0]
+        z, x = pairs[:, :d], pairs[:, d:]
+        # Prior k(z, x), one row-wise term per kernel, and its gradient in z (−that in x).
+        k_zx = np.zeros(m)
+        dk_dz = np.zeros((m, d))
+        for outputscale, lengthscale, _, _, _ in cross.terms:
+            scaled = (z - x) / lengthscale
+            value = outputscale * np.exp(-0.5 * np.square(scaled).sum(-1))
+            k_zx = k_zx + value
+            dk_dz = dk_dz - (scaled / lengthscale) * value[:, None]
+        prior = cross.prior
+        if cross.n:
+            points = np.concatenate([z, x])
+            kappa, terms = cross.covariance(points)
+            w, u = cross.solve(kappa)
+            w_z, w_x = w[:, :m], w[:, m:]
+            u_z, u_x = u[:, :m], u[:, m:]
+            mean_x = cross.mean + kappa[:, m:].T @ cross.alpha
+            k_zx = k_zx - (w_z * w_x).sum(0)
+            var_z = prior - np.square(w_z).sum(0)
+            var_x = prior - np.square(w_x).sum(0)
+        else:
+            var_z = var_x = np.full(m, prior)
+            mean_x = np.full(m, cross.mean)
+        denominator = np.maximum(var_z, 0.0) + cross.noise
+        reduced = np.maximum(var_x, 0.0) - np.square(k_zx) / denominator
+        std = np.sqrt(np.maximum(reduced, _MIN_VARIANCE))
+        values = mean_x - self.beta * std
+        # value = mean_x − β √reduced: d value / d reduced, then reduced's partial derivatives.
+        slope = -0.5 * self.beta * (reduced >= _MIN_VARIANCE) / std
+        d_k = slope * (-2.0 * k_zx / denominator)
+        gradient = np.empty((m, 2 * d))
+        gradient[:, :d] = d_k[:, None] * dk_dz
+        gradient[:, d:] = -d_k[:, None] * dk_dz
+        if cross.n:
+            d_var_z = slope * np.square(k_zx / denominator) * (var_z >= 0.0)
+            d_var_x = slope * (var_x >= 0.0)
+            coefficient = np.empty_like(kappa)
+            coefficient[:, :m] = -d_k * u_x - 2.0 * d_var_z * u_z
+            coefficient[:, m:] = cross.alpha[:, None] - d_k * u_z - 2.0 * d_var_x * u_x
+            through = cross.gradient(coefficient, points, terms)
+            gradient[:, :d] += through[:m]
+            gradient[:, d:] += through[m:]
+        return values, gradient
+
+
+class _TargetCross:
+    """The model's data-only quantities in numpy, for the closed-form gradients: its
+    cross-covariances κ(p) = k(X, (p, target)) with their gradients, and solves with L."""
+
+    def __init__(self, model: MultiSourceDerivativeGP) -> None:
+        target = model.target
+        self.dim = model.dim
+        self.n = model.n
+        self.mean = float(model.mean)
+        self.prior = float(model.prior_variance(target))
+        self.noise = float(model.noise[target])
+        train_x = model.train_X.numpy()
+        self.train_x = train_x
+        self.factor = np.asfortranarray(model.cholesky_factor.numpy())
+        self.alpha = model._alpha.numpy().copy()
+        # Per kernel term: σ², l, X/l, ‖X/l‖² and the rows it covers (None: all rows).
+        kernels: list[tuple[Any, np.ndarray | None]] = [(model.kernel, None)]
+        gap = model.gaps.get(target)
+        if gap is not None:
+            kernels.append((gap, (model.train_source == target).numpy().astype(np.float64)))
+        self.terms = []
+        for kernel, rows in kernels:
+            lengthscale = kernel.lengthscale.numpy().copy()
+            scaled = train_x / lengthscale
+            self.terms.append(
+                (kernel.outputscale, lengthscale, scaled, np.square(scaled).sum(-1), rows)
+            )
+
+    def covariance(self, points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
+        """κ at the rows of `points` (`n x p`), and each term's share of it (where its
+        gradient is not cut by the clamp of the squared distance)."""
+        shares = []
+        total = np.zeros((self.n, points.shape[0]))
+        for outputscale, lengthscale, scaled, norms, rows in self.terms:
+            b = points / lengthscale
+            # As SEKernel: ‖a−b‖² = ‖a‖² + ‖b‖² − 2a·b, clamped at 0 (zero gradient below).
+            sq = norms[:, None] + np.square(b).sum(-1)[None, :] - 2.0 * (scaled @ b.T)
+            value = outputscale * np.exp(-0.5 * np.maximum(sq, 0.0))
+            if rows is not None:
+                value = rows[:, None] * value
+            total += value
+            shares.append(np.where(sq >= 0.0, value, 0.0))
+        return total, shares
+
+    def solve(self, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """w = L⁻¹ κ and u = L⁻ᵀ w = A⁻¹ κ."""
+        w, info = dtrtrs(self.factor, kappa, lower=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"triangular solve failed (LAPACK info {info})")
+        u, info = dtrtrs(self.factor, w, lower=1, trans=1)
+        if info != 0:
+            raise np.linalg.LinAlgError(f"triangular solve failed (LAPACK info {info})")
+        return w, u
+
+    def gradient(
+        self, coefficient: np.ndarray, points: np.ndarray, shares: list[np.ndarray]
+    ) -> np.ndarray:
+        """Σ_i coefficient_ip ∂κ_i(p)/∂p for each row p of `points` (`p x d`)."""
+        gradient = np.zeros_like(points)
+        for (_, lengthscale, _, _, _), share in zip(self.terms, shares, strict=True):
+            weights = coefficient * share
+            gradient += (weights.T @ self.train_x - weights.sum(0)[:, None] * points) / np.square(
+                lengthscale
+            )
+        return gradient
+
+
+def _as_array(candidates: Any, dim: int) -> np.ndarray:
+    x = np.asarray(candidates, dtype=np.float64)
+    if x.ndim == 1 and x.size == dim:
+        x = x.reshape(1, dim)
+    if x.ndim != 2 or x.shape[1] != dim:
+        raise ShapeError(f"candidates must have shape m x {dim}, got {x.shape}")
+    return x
 
 
 def _source_column(x: Tensor, source: int) -> Tensor:

@@ -7,6 +7,12 @@ Starts are the top raw samples (deterministic given the raw samples), not a Bolt
 
 The whole maximization runs inside :func:`simtune.threads.decision_threads` (single-threaded
 by default): scipy's OpenBLAS pool and torch's OpenMP pool otherwise spin against each other.
+
+An acquisition may also offer `value_and_grad(x: np.ndarray) -> (values, gradients)` (`m x d`
+→ `m` and `m x d`, numpy float64): the same function with a closed-form gradient, which L-BFGS-B
+then calls instead of a torch forward plus autograd (much cheaper per call). The raw samples and
+the final values are scored by the torch call either way, so the starts and the returned value are
+the same on both paths, and the optimum equal up to rounding.
 """
 
 from __future__ import annotations
@@ -46,7 +52,8 @@ def maximize(
     """Maximize `acquisition` (`m x d` → `m`) over the box [lower, upper].
 
     Args:
-        acquisition: batched differentiable function of candidates.
+        acquisition: batched differentiable function of candidates (with an optional
+            `value_and_grad`, see the module docstring).
         lower: `d` lower bounds.
         upper: `d` upper bounds (equal bounds fix a coordinate).
         rng: generator that seeds the scrambled Sobol raw samples.
@@ -84,7 +91,12 @@ def _maximize(
 
     count = starts.shape[0]
 
+    value_and_grad = getattr(acquisition, "value_and_grad", None)
+
     def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
+        if value_and_grad is not None:
+            values, grads = value_and_grad(np.asarray(z, dtype=np.float64).reshape(count, dim))
+            return -float(values.sum()), -np.asarray(grads, dtype=np.float64).reshape(-1)
         x = torch.as_tensor(z, dtype=DTYPE).reshape(count, dim).requires_grad_(True)
         values = acquisition(x)
         total = -values.sum()

@@ -15,19 +15,33 @@ LA-MinUCB replaces the query rule of step 2 by the one-step look-ahead of the bo
     z = argmax_{z ∈ θ* ± δ} max_{x ∈ θ* ± δ} μ(x) − β σ_z(x),
 σ_z the posterior standard deviation once z is observed (its value unseen, so the mean's
 expectation is unchanged): the query whose observation raises the best attainable bound most.
+
+Compute. Both bounds are maximized by multi-start L-BFGS-B; with `gradient="closed-form"`
+(default) each L-BFGS-B evaluation uses the bound's closed-form numpy value and gradient
+(`LowerBound.value_and_grad`, `LookAheadBound.value_and_grad` in
+:mod:`simtune.acquisition.confidence`), with `gradient="autograd"` a torch forward and
+`torch.autograd.grad` (simtune before this option; a stored study without the `gradient` key
+replays with it). The two are the same function and gradient to rounding, but the bounds are
+flat near their maxima, so L-BFGS-B's stopping point moves with the last bits of the gradient:
+the queries of the two paths agree to about 1e-9-1e-3, not bit for bit.
 """
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 import torch
 
-from simtune.acquisition.confidence import LookAheadBound, lower_bound
+from simtune.acquisition.confidence import LookAheadBound, LowerBound, lower_bound
+from simtune.acquisition.optimize import Acquisition
 from simtune.models.kernels import as_float64
 from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
+
+#: How L-BFGS-B gets the bounds' gradients (the `gradient` argument).
+GRADIENTS = ("closed-form", "autograd")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -37,10 +51,13 @@ class MinUCBConfig(GIBOConfig):
     optimizer: ClassVar[str] = "MinUCB"
 
     beta: float = 1.0
+    gradient: str = "closed-form"
 
     def __post_init__(self) -> None:
         if not (np.isfinite(self.beta) and self.beta > 0):
             raise ValueError(f"beta must be a positive finite weight, got {self.beta!r}")
+        if self.gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {GRADIENTS}, got {self.gradient!r}")
         super().__post_init__()
 
 
@@ -59,6 +76,9 @@ class MinUCB(GIBO):
 
     Args:
         beta: confidence weight β of μ − βσ (default 1).
+        gradient: "closed-form" (default): L-BFGS-B on the bound's closed-form value and
+            gradient; "autograd": on a torch forward and autograd (simtune before this option;
+            the same function to rounding, several times slower; see the module docstring).
     """
 
     method = "minucb"
@@ -68,13 +88,25 @@ class MinUCB(GIBO):
     def _start(self, x0: Any, config: GIBOConfig) -> None:
         super()._start(x0, config)
         self.beta = float(self.settings.beta)
+        self.gradient = self.settings.gradient
+
+    @classmethod
+    def from_config(cls, config: Mapping[str, Any]) -> GIBO:
+        """A fresh optimizer from `config()` output; a configuration stored before the
+        `gradient` argument existed was recorded with autograd, so old studies replay."""
+        return super().from_config({"gradient": "autograd", **dict(config)})
+
+    def _acquired(self, bound: LowerBound | LookAheadBound) -> Acquisition:
+        """`bound` as `maximize` should see it: with its closed-form gradient, or (autograd)
+        as a plain torch function."""
+        return bound if self.gradient == "closed-form" else bound.__call__
 
     def bound(self, candidates: torch.Tensor) -> torch.Tensor:
         """μ(x) − βσ(x) of the current model at the rows of `candidates`."""
         return lower_bound(self.model, candidates, self.beta)
 
     def _step(self, record: UpdateRecord) -> np.ndarray:
-        best = self._search(self.bound, *self._box())
+        best = self._search(self._acquired(LowerBound(self.model, self.beta)), *self._box())
         here = float(self.bound(as_float64(self._theta).reshape(1, -1))[0])
         target = best.x.numpy() if best.value > here else self._theta.copy()
         record.probability = None
@@ -97,7 +129,7 @@ class LAMinUCB(MinUCB):
         lower, upper = self._box()
         current = float(self.bound(as_float64(self._theta).reshape(1, -1))[0])
         best = self._search(
-            LookAheadBound(self.model, self.beta),
+            self._acquired(LookAheadBound(self.model, self.beta)),
             torch.cat([lower, lower]),
             torch.cat([upper, upper]),
         )
