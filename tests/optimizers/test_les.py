@@ -64,7 +64,7 @@ def test_an_incumbent_run_outside_the_bounds_is_clipped() -> None:
 
 def test_the_query_is_the_support_point_with_the_largest_library_acquisition() -> None:
     """Brute force: rebuild BoTorch's full `LocalEntropySearch` with the decision's seed and
-    model, evaluate it at its own support points, take the argmax."""
+    model, evaluate it at its own support points, take the argmax (the query, to rounding)."""
     import copy
 
     from botorch.utils.sampling import manual_seed
@@ -89,8 +89,11 @@ def test_the_query_is_the_support_point_with_the_largest_library_acquisition() -
         with torch.no_grad():
             values = library(support.unsqueeze(-2))
         chosen = optimizer.ask().theta
-        assert any(np.array_equal(chosen, s) for s in support.numpy())
-        np.testing.assert_allclose(chosen, support[int(torch.argmax(values))].numpy(), atol=0)
+        # To rounding, not bit for bit: simtune ascends the library's paths without autograd
+        # (tests/optimizers/test_les_paths.py), so the support points differ by ~1e-14.
+        np.testing.assert_allclose(
+            chosen, support[int(torch.argmax(values))].numpy(), rtol=0, atol=1e-10
+        )
 
 
 def test_continuous_query_and_stored_configurations_without_the_rule() -> None:
