@@ -7,14 +7,39 @@ underflows far from the data), σ = √max(σ²(x), 10⁻¹²) as BoTorch clamps
 closed-form posterior of a :class:`~simtune.models.gp.MultiSourceDerivativeGP` (its incremental
 Cholesky factor), so a decision builds no GPyTorch model and each evaluation costs two small
 matrix products and a triangular solve.
+
+:class:`ClosedFormLogEI` is the same acquisition with its gradient in closed form (numpy, no
+autograd) for the L-BFGS-B iterations of :func:`~simtune.acquisition.optimize.maximize`:
+
+    ∇ log EI = (d log h/du) (∇μ − u ∇σ) / σ + ∇σ / σ,   d log h/du = Φ(u) / h(u)
+    ∇μ = Σ_i α_i ∇k(x, x_i),   ∇σ² = −2 Σ_i v_i ∇k(x, x_i),   v = L⁻ᵀ L⁻¹ k(X, x)
+
+with ∇k(x, x_i) = −Λ⁻¹ (x − x_i) k(x, x_i) and Φ/h evaluated without cancellation
+(:func:`_log_h_and_slope`).
 """
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
 import torch
+from scipy.linalg.lapack import dtrtrs
+from scipy.special import erfc, erfcx
 from torch import Tensor
 
 from simtune.models.gp import MultiSourceDerivativeGP
+from simtune.models.kernels import SEKernel
+
+# BoTorch's constants and branch points of log h (`botorch.acquisition.analytic._log_ei_helper`).
+_INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
+_LOG_SQRT_2PI = math.log(2.0 * math.pi) / 2.0
+_NEG_INV_SQRT_2 = -(2.0**-0.5)
+_LOG_SQRT_PI_DIV_2 = math.log(math.pi / 2.0) / 2.0
+_UPPER_BRANCH = -1.0
+_NEG_INV_SQRT_EPS = -1e6
+# BoTorch's floor of the posterior variance.
+_MIN_VARIANCE = 1e-12
 
 
 def log_expected_improvement(model: MultiSourceDerivativeGP, x: Tensor, best_f: float) -> Tensor:
@@ -35,3 +60,121 @@ def log_expected_improvement(model: MultiSourceDerivativeGP, x: Tensor, best_f: 
         variance = (prior - whitened.square().sum(0)).clamp_min(0.0)
     sigma = variance.clamp_min(1e-12).sqrt()
     return _log_ei_helper((mean - best_f) / sigma) + sigma.log()
+
+
+class ClosedFormLogEI:
+    """log EI(x; y* = `best_f`) on `model` (a frozen view of its posterior), batched.
+
+    Calling it on a torch `m x d` batch is :func:`log_expected_improvement`;
+    :meth:`value_and_grad` gives the same values (to rounding) and their gradients in closed
+    form, which is what :func:`~simtune.acquisition.optimize.maximize` uses in L-BFGS-B.
+    """
+
+    def __init__(self, model: MultiSourceDerivativeGP, best_f: float) -> None:
+        self.model = model
+        self.best_f = float(best_f)
+        self._mean = model.mean
+        self._prior = model.prior_variance(model.target)
+        x = model.train_X.numpy()
+        # One term per kernel on the target's covariance: K_f on every point, the target's
+        # gap kernel on its own points: (lengthscale, outputscale, scaled inputs, mask or None).
+        self._terms = [_term(model.kernel, x, None)]
+        gap = model.gaps.get(model.target)
+        if gap is not None:
+            own = (model.train_source == model.target).numpy()
+            if own.any():
+                self._terms.append(_term(gap, x, own.astype(np.float64)))
+        self._x = x
+        # Column-major, as LAPACK's triangular solve (`dtrtrs`, what `scipy.linalg.
+        # solve_triangular` calls) takes it; the diagonal of a Cholesky factor is positive.
+        self._factor = np.asfortranarray(model.cholesky_factor.numpy())
+        self._alpha = model._alpha.numpy()
+
+    def __call__(self, x: Tensor) -> Tensor:
+        return log_expected_improvement(self.model, x, self.best_f)
+
+    def value_and_grad(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """log EI at the rows of `x` (`m x d`) and its gradient in each row (`m x d`)."""
+        x = np.asarray(x, dtype=np.float64)
+        m = x.shape[0]
+        if self._x.shape[0] == 0:
+            mean = np.full(m, self._mean)
+            variance = np.full(m, self._prior)
+            grad_mean = grad_variance = np.zeros_like(x)
+        else:
+            kernels = [_cross(term, x) for term in self._terms]
+            cross = kernels[0] if len(kernels) == 1 else sum(kernels)  # n x m
+            whitened, _ = dtrtrs(self._factor, cross, lower=1)
+            back, _ = dtrtrs(self._factor, whitened, lower=1, trans=1)
+            mean = self._mean + cross.T @ self._alpha
+            variance = self._prior - np.square(whitened).sum(0)
+            grad_mean = self._kernel_gradient(kernels, x, self._alpha[:, None])
+            grad_variance = self._kernel_gradient(kernels, x, -2.0 * back)
+        # σ = √max(σ², 10⁻¹²) (σ² floored at 0 first): no gradient where a floor is active.
+        passes = variance >= _MIN_VARIANCE
+        sigma = np.sqrt(np.maximum(np.maximum(variance, 0.0), _MIN_VARIANCE))
+        u = (mean - self.best_f) / sigma
+        log_h, slope = _log_h_and_slope(u)
+        grad_sigma = np.where(passes[:, None], grad_variance / (2.0 * sigma[:, None]), 0.0)
+        grad = (slope[:, None] * (grad_mean - u[:, None] * grad_sigma) + grad_sigma) / sigma[
+            :, None
+        ]
+        return log_h + np.log(sigma), grad
+
+    def _kernel_gradient(
+        self, kernels: list[np.ndarray], x: np.ndarray, weights: np.ndarray
+    ) -> np.ndarray:
+        """Σ_i w_i ∇_x k(x, x_i) for each row of `x` (`weights`: `n x m` or `n x 1`)."""
+        total = np.zeros_like(x)
+        for (lengthscale, _, _, _), k in zip(self._terms, kernels, strict=True):
+            weighted = k * weights  # n x m
+            total -= (weighted.sum(0)[:, None] * x - weighted.T @ self._x) / lengthscale**2
+        return total
+
+
+def _term(kernel: SEKernel, x: np.ndarray, mask: np.ndarray | None) -> tuple:
+    """(lengthscale, outputscale, (X / l, ‖X / l‖²), mask) of one kernel term."""
+    lengthscale = kernel.lengthscale.numpy()
+    scaled = x / lengthscale
+    return lengthscale, float(kernel.outputscale), (scaled, np.square(scaled).sum(-1)), mask
+
+
+def _cross(term: tuple, x: np.ndarray) -> np.ndarray:
+    """k(X, x) of one kernel term (`n x m`), in the operations of `SEKernel.__call__`."""
+    lengthscale, outputscale, (scaled, norms), mask = term
+    b = x / lengthscale
+    sq = norms[:, None] + np.square(b).sum(-1)[None, :] - 2.0 * (scaled @ b.T)
+    k = outputscale * np.exp(-0.5 * np.maximum(sq, 0.0))
+    return k if mask is None else k * mask[:, None]
+
+
+def _log_h_and_slope(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log h(u) by BoTorch's branches (`_log_ei_helper`) and d log h/du = Φ(u)/h(u).
+
+    u > −1: h = φ + uΦ directly. −10⁶ < u ≤ −1: log h = log φ + log(1 − e^w) with
+    w = log(|u| Φ/φ) from erfcx, and Φ/h = e^w / (|u| (1 − e^w)) (no cancellation). u ≤ −10⁶:
+    BoTorch's leading order log φ − 2 log|u|, whose slope is −u − 2/u.
+    """
+    log_h = np.empty_like(u)
+    slope = np.empty_like(u)
+    upper = u > _UPPER_BRANCH
+    if upper.any():
+        v = u[upper]
+        cdf = 0.5 * erfc(_NEG_INV_SQRT_2 * v)
+        h = _INV_SQRT_2PI * np.exp(-0.5 * np.square(v)) + v * cdf
+        log_h[upper] = np.log(h)
+        slope[upper] = cdf / h
+    middle = ~upper & (u > _NEG_INV_SQRT_EPS)
+    if middle.any():
+        v = u[middle]
+        w = np.log(erfcx(_NEG_INV_SQRT_2 * v) * np.abs(v)) + _LOG_SQRT_PI_DIV_2
+        one_minus = -np.expm1(w)
+        log1mexp = np.where(-math.log(2.0) < w, np.log(one_minus), np.log1p(-np.exp(w)))
+        log_h[middle] = -0.5 * np.square(v) - _LOG_SQRT_2PI + log1mexp
+        slope[middle] = np.exp(w) / (np.abs(v) * one_minus)
+    lower = ~upper & ~middle
+    if lower.any():
+        v = u[lower]
+        log_h[lower] = -0.5 * np.square(v) - _LOG_SQRT_2PI - 2.0 * np.log(np.abs(v))
+        slope[lower] = -v - 2.0 / v
+    return log_h, slope

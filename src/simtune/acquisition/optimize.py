@@ -46,7 +46,10 @@ def maximize(
     """Maximize `acquisition` (`m x d` → `m`) over the box [lower, upper].
 
     Args:
-        acquisition: batched differentiable function of candidates.
+        acquisition: batched differentiable function of candidates. If it has a method
+            `value_and_grad(x: np.ndarray) -> (values, gradients)` (`m x d` → `m`, `m x d`),
+            L-BFGS-B uses that instead of torch autograd (the raw samples and the final
+            candidates are still scored by calling it).
         lower: `d` lower bounds.
         upper: `d` upper bounds (equal bounds fix a coordinate).
         rng: generator that seeds the scrambled Sobol raw samples.
@@ -83,8 +86,12 @@ def _maximize(
     best_raw = Maximum(raw[order[0]].clone(), float(raw_values[order[0]]))
 
     count = starts.shape[0]
+    value_and_grad = getattr(acquisition, "value_and_grad", None)
 
     def objective(z: np.ndarray) -> tuple[float, np.ndarray]:
+        if value_and_grad is not None:
+            values, grads = value_and_grad(z.reshape(count, dim))
+            return -float(np.sum(values)), -np.asarray(grads, dtype=np.float64).reshape(-1)
         x = torch.as_tensor(z, dtype=DTYPE).reshape(count, dim).requires_grad_(True)
         values = acquisition(x)
         total = -values.sum()

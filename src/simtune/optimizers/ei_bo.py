@@ -10,17 +10,22 @@ usable gradients where EI underflows far from the data), maximized by multi-star
 5 starts chosen among 512 Sobol raw samples (5 among 64 before issue 13).
 
 Compute. log EI is evaluated on the closed-form posterior of simtune's GP
-(:func:`simtune.acquisition.improvement.log_expected_improvement`: the model is conditioned by a
+(:class:`simtune.acquisition.improvement.ClosedFormLogEI`: the model is conditioned by a
 Cholesky extension per observation, nothing is refit or rebuilt), not on a GPyTorch
 `SingleTaskGP` rebuilt every step (`posterior="botorch"`, the earlier code path, kept so that
-studies stored before the option replay). The two agree to rounding for the same y*; the
-queries to about L-BFGS-B's tolerance (≤ 3e-8 in the pinned cases; the BoTorch path also
-rounds y* to float32). Measured on objective 0 of the quick profile at d = 52, 200 evaluations,
-one core of the busy 2-core machine: 269 s of CPU with the BoTorch path and 5/64, 67 s with the
-closed form and 5/512. BoTorch's recipe of 10 starts among 512 costs about twice the L-BFGS-B
-work (the starts are optimized jointly, and the joint run needs more iterations: 364 acquisition
-evaluations per decision in the first 80 decisions, against 190 with 5 starts); that job had used
-135 s of CPU and not finished when it was stopped, so it is not the default.
+studies stored before the option replay). Inside L-BFGS-B its value and gradient are computed in
+closed form in numpy (`ClosedFormLogEI.value_and_grad`), not by torch autograd; the raw samples
+and the final candidates are scored by the torch expression. The closed form and the BoTorch
+path agree to rounding for the same y*; the queries to about L-BFGS-B's tolerance (≤ 3e-8 in the
+pinned cases; the BoTorch path also rounds y* to float32). Measured on objective 0 of the quick
+profile at d = 52, 200 evaluations, one core of the busy 2-core machine: 269 s of CPU with the
+BoTorch path and 5/64, 67 s with the closed form and 5/512 and autograd gradients; remeasured at
+a load average of 8-12, 93 s with autograd gradients against 13 s with the closed-form gradient
+(objectives 0-4: 10.8 s on average, at most 13 s). Before the closed-form gradient, BoTorch's
+recipe of 10 starts among 512 cost about twice the L-BFGS-B work (the starts are optimized jointly,
+and the joint run needs more iterations: 364 acquisition evaluations per decision in the first 80
+decisions, against 190 with 5 starts); that job had used 135 s of CPU and not finished when it
+was stopped, so it is not the default.
 """
 
 from __future__ import annotations
@@ -68,7 +73,7 @@ class EIBO(GPBaseline):
         raw_samples: Sobol samples scored to choose the starts.
         posterior: "closed-form" (default): log EI on the closed-form posterior of simtune's GP;
             "botorch": on a BoTorch `SingleTaskGP` rebuilt every step (simtune before this
-            option; the same acquisition to rounding, about 10x slower).
+            option; the same acquisition to rounding, about 20x slower at d = 52).
         seed: seed of the raw samples.
     """
 

@@ -21,7 +21,7 @@ from typing import Any, ClassVar
 import numpy as np
 import torch
 
-from simtune.acquisition.improvement import log_expected_improvement
+from simtune.acquisition.improvement import ClosedFormLogEI
 from simtune.acquisition.optimize import maximize
 from simtune.models.fitting import hyperpriors_of
 from simtune.models.gp import DerivativeGP, _kernel_from_state, _kernel_state
@@ -259,8 +259,8 @@ class GPBaseline(Optimizer):
 
     def _closed_form_log_ei_point(self, lower: Any, upper: Any) -> np.ndarray:
         """argmax of the log EI of `_log_ei_point`, evaluated on the closed-form posterior of
-        `self.model` (:func:`~simtune.acquisition.improvement.log_expected_improvement`; no
-        GPyTorch model is built).
+        `self.model` (:class:`~simtune.acquisition.improvement.ClosedFormLogEI`; no GPyTorch
+        model is built, and L-BFGS-B gets the gradient in closed form, not by autograd).
 
         The values agree with BoTorch's to rounding for the same float64 y* (BoTorch keeps
         the float y* of `_log_ei_point` as a float32 buffer, 1e-8 relative off); the point
@@ -268,7 +268,7 @@ class GPBaseline(Optimizer):
         model = self.model
         best_f = float(model.train_Y.max())
         best = maximize(
-            lambda x: log_expected_improvement(model, x, best_f),
+            ClosedFormLogEI(model, best_f),
             torch.as_tensor(lower, dtype=DTYPE),
             torch.as_tensor(upper, dtype=DTYPE),
             rng=self.rng,
