@@ -86,12 +86,36 @@ def test_closed_form_and_botorch_posteriors_ask_the_same_points() -> None:
 def test_stored_configurations_without_the_posterior_replay_with_botorch() -> None:
     optimizer = EIBO([0.5], bounds=BOUNDS, lengthscale=0.2)
     config = optimizer.config()
-    assert (config["posterior"], config["num_restarts"], config["raw_samples"]) == (
-        "closed-form",
-        5,
-        512,
-    )
+    keys = ("posterior", "gradient", "num_restarts", "raw_samples")
+    assert tuple(config[k] for k in keys) == ("closed-form", "closed-form", 10, 512)
+    without_gradient = {k: v for k, v in config.items() if k != "gradient"}
+    assert EIBO.from_config(without_gradient).settings.gradient == "autograd"
     del config["posterior"]
     assert EIBO.from_config(config).posterior == "botorch"
     with pytest.raises(ValueError, match="posterior must be one of"):
         EIBO([0.5], bounds=BOUNDS, lengthscale=0.2, posterior="gpytorch")
+    with pytest.raises(ValueError, match="gradient must be one of"):
+        EIBO([0.5], bounds=BOUNDS, lengthscale=0.2, gradient="numeric")
+
+
+def test_the_closed_form_gradient_asks_the_autograd_points_to_rounding() -> None:
+    """Both gradients of the same log EI: the first queries agree to L-BFGS-B's tolerance;
+    the autograd path is the code before the option (stored studies replay with it)."""
+    settings = {"bounds": ([0, 0, 0], [1, 1, 1]), "lengthscale": [0.3, 0.25, 0.4], "seed": 5}
+    fast = EIBO([0.3, 0.6, 0.45], **settings)
+    slow = EIBO([0.3, 0.6, 0.45], gradient="autograd", **settings)
+    called = []
+    original = slow._closed_form_log_ei_point
+
+    def spy(*args, **kwargs):
+        called.append(kwargs["closed_form_gradient"])
+        return original(*args, **kwargs)
+
+    slow._closed_form_log_ei_point = spy
+    for _ in range(5):
+        a, b = fast.ask(), slow.ask()
+        np.testing.assert_allclose(a.theta, b.theta, atol=1e-6, rtol=0)
+        value = float(np.sin(4.0 * a.theta[0]) + np.cos(3.0 * a.theta[1]) - a.theta[2] ** 2)
+        fast.tell(a, value)
+        slow.tell(b, value, theta=a.theta)
+    assert called and not any(called)

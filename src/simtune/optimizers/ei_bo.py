@@ -39,6 +39,8 @@ from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 
 #: How log EI is evaluated (the `posterior` argument).
 POSTERIORS = ("closed-form", "botorch")
+#: How L-BFGS-B gets the closed-form log EI's gradient (the `gradient` argument).
+GRADIENTS = ("closed-form", "autograd")
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -46,13 +48,17 @@ class EIBOConfig(BoundedGPBaselineConfig):
     """The keyword arguments of :class:`EIBO` (see there), validated."""
 
     optimizer: ClassVar[str] = "EIBO"
+    num_restarts: int = 10
     raw_samples: int = 512
     posterior: str = "closed-form"
+    gradient: str = "closed-form"
 
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.posterior not in POSTERIORS:
             raise ValueError(f"posterior must be one of {POSTERIORS}, got {self.posterior!r}")
+        if self.gradient not in GRADIENTS:
+            raise ValueError(f"gradient must be one of {GRADIENTS}, got {self.gradient!r}")
 
 
 class EIBO(GPBaseline):
@@ -69,11 +75,15 @@ class EIBO(GPBaseline):
 
     Args:
         bounds: `(lower, upper)` search box (required; the benchmark uses [0, 1]^d).
-        num_restarts: L-BFGS-B starts for the acquisition.
-        raw_samples: Sobol samples scored to choose the starts.
+        num_restarts: L-BFGS-B starts for the acquisition (default 10, BoTorch's recipe).
+        raw_samples: Sobol samples scored to choose the starts (default 512).
         posterior: "closed-form" (default): log EI on the closed-form posterior of simtune's GP;
             "botorch": on a BoTorch `SingleTaskGP` rebuilt every step (simtune before this
             option; the same acquisition to rounding, about 20x slower at d = 52).
+        gradient: with posterior="closed-form", "closed-form" (default): L-BFGS-B on log EI's
+            numpy value and gradient; "autograd": on the torch expression and autograd (simtune
+            before this option; the same function to rounding, several times slower). A stored
+            study without the key replays with "autograd".
         seed: seed of the raw samples.
     """
 
@@ -86,7 +96,7 @@ class EIBO(GPBaseline):
 
     #: A configuration stored before the `posterior` argument existed was recorded with the
     #: BoTorch model (:meth:`GPBaseline.from_config` fills it in), so old studies replay.
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"posterior": "botorch"}
+    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"posterior": "botorch", "gradient": "autograd"}
 
     @property
     def theta(self) -> np.ndarray:
@@ -96,4 +106,6 @@ class EIBO(GPBaseline):
         """argmax of log EI(x; y* = max y) inside the bounds."""
         if self.posterior == "botorch":
             return self._log_ei_point(*self._box())
-        return self._closed_form_log_ei_point(*self._box())
+        return self._closed_form_log_ei_point(
+            *self._box(), closed_form_gradient=self.settings.gradient == "closed-form"
+        )

@@ -257,18 +257,23 @@ class GPBaseline(Optimizer):
         )
         return self._maximize_botorch(acquisition, lower, upper)[0]
 
-    def _closed_form_log_ei_point(self, lower: Any, upper: Any) -> np.ndarray:
+    def _closed_form_log_ei_point(
+        self, lower: Any, upper: Any, *, closed_form_gradient: bool = True
+    ) -> np.ndarray:
         """argmax of the log EI of `_log_ei_point`, evaluated on the closed-form posterior of
         `self.model` (:class:`~simtune.acquisition.improvement.ClosedFormLogEI`; no GPyTorch
         model is built, and L-BFGS-B gets the gradient in closed form, not by autograd).
 
         The values agree with BoTorch's to rounding for the same float64 y* (BoTorch keeps
         the float y* of `_log_ei_point` as a float32 buffer, 1e-8 relative off); the point
-        found agrees to about L-BFGS-B's tolerance (≤ 3e-8 in the pinned cases)."""
+        found agrees to about L-BFGS-B's tolerance (≤ 3e-8 in the pinned cases). With
+        `closed_form_gradient=False`, L-BFGS-B differentiates the torch expression by autograd
+        (the code before the closed-form gradient; stored studies replay with it)."""
         model = self.model
         best_f = float(model.train_Y.max())
+        acquisition = ClosedFormLogEI(model, best_f)
         best = maximize(
-            ClosedFormLogEI(model, best_f),
+            acquisition if closed_form_gradient else acquisition.__call__,
             torch.as_tensor(lower, dtype=DTYPE),
             torch.as_tensor(upper, dtype=DTYPE),
             rng=self.rng,
