@@ -7,7 +7,8 @@ As the synthetic benchmark runs it (the published benchmark's "vbo" method):
 one counted evaluation per step, GP with the known (fixed) hyperparameters. The published code uses
 analytic EI; simtune uses BoTorch's log EI (`LogExpectedImprovement`: the same maximizer, but with
 usable gradients where EI underflows far from the data), maximized by multi-start L-BFGS-B from
-5 starts chosen among 512 Sobol raw samples (5 among 64 before issue 13).
+10 starts chosen among 512 Sobol raw samples, BoTorch's recipe (5 among 64 before issue 13, then
+5 among 512 until the closed-form gradient made 10 affordable).
 
 Compute. log EI is evaluated on the closed-form posterior of simtune's GP
 (:class:`simtune.acquisition.improvement.ClosedFormLogEI`: the model is conditioned by a
@@ -25,7 +26,8 @@ a load average of 8-12, 93 s with autograd gradients against 13 s with the close
 recipe of 10 starts among 512 cost about twice the L-BFGS-B work (the starts are optimized jointly,
 and the joint run needs more iterations: 364 acquisition evaluations per decision in the first 80
 decisions, against 190 with 5 starts); that job had used 135 s of CPU and not finished when it
-was stopped, so it is not the default.
+was stopped. With the closed-form gradient the 10 starts are the default: objective 0 at d = 52
+took 20.3 CPU-s, 6.7 at d = 20 and 3.2 at d = 4 (one job at a time beside one other job).
 """
 
 from __future__ import annotations
