@@ -29,9 +29,9 @@ from typing import Any
 
 import numpy as np
 import torch
-from scipy.linalg.lapack import dtrtrs
 from torch import Tensor
 
+from simtune.acquisition.cross import TargetCross
 from simtune.acquisition.gradient_information import _as_candidates
 from simtune.errors import ShapeError
 from simtune.models.gp import MultiSourceDerivativeGP
@@ -53,7 +53,7 @@ class LowerBound:
     def __init__(self, model: MultiSourceDerivativeGP, beta: float) -> None:
         self.model = model
         self.beta = float(beta)
-        self._cross = _TargetCross(model)
+        self._cross = TargetCross(model)
 
     def __call__(self, candidates: Tensor) -> Tensor:
         return lower_bound(self.model, candidates, self.beta)
@@ -87,7 +87,7 @@ class LookAheadBound:
     def __init__(self, model: MultiSourceDerivativeGP, beta: float) -> None:
         self.model = model
         self.beta = float(beta)
-        self._cross = _TargetCross(model)
+        self._cross = TargetCross(model)
 
     def __call__(self, pairs: Tensor) -> Tensor:
         model = self.model
@@ -173,73 +173,6 @@ class LookAheadBound:
             gradient[:, :d] += through[:m]
             gradient[:, d:] += through[m:]
         return values, gradient
-
-
-class _TargetCross:
-    """The model's data-only quantities in numpy, for the closed-form gradients: its
-    cross-covariances κ(p) = k(X, (p, target)) with their gradients, and solves with L."""
-
-    def __init__(self, model: MultiSourceDerivativeGP) -> None:
-        target = model.target
-        self.dim = model.dim
-        self.n = model.n
-        self.mean = float(model.mean)
-        self.prior = float(model.prior_variance(target))
-        self.noise = float(model.noise[target])
-        train_x = model.train_X.numpy()
-        self.train_x = train_x
-        self.factor = np.asfortranarray(model.cholesky_factor.numpy())
-        self.alpha = model._alpha.numpy().copy()
-        # Per kernel term: σ², l, X/l, ‖X/l‖² and the rows it covers (None: all rows).
-        kernels: list[tuple[Any, np.ndarray | None]] = [(model.kernel, None)]
-        gap = model.gaps.get(target)
-        if gap is not None:
-            kernels.append((gap, (model.train_source == target).numpy().astype(np.float64)))
-        self.terms = []
-        for kernel, rows in kernels:
-            lengthscale = kernel.lengthscale.numpy().copy()
-            scaled = train_x / lengthscale
-            self.terms.append(
-                (kernel.outputscale, lengthscale, scaled, np.square(scaled).sum(-1), rows)
-            )
-
-    def covariance(self, points: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-        """κ at the rows of `points` (`n x p`), and each term's share of it (where its
-        gradient is not cut by the clamp of the squared distance)."""
-        shares = []
-        total = np.zeros((self.n, points.shape[0]))
-        for outputscale, lengthscale, scaled, norms, rows in self.terms:
-            b = points / lengthscale
-            # As SEKernel: ‖a−b‖² = ‖a‖² + ‖b‖² − 2a·b, clamped at 0 (zero gradient below).
-            sq = norms[:, None] + np.square(b).sum(-1)[None, :] - 2.0 * (scaled @ b.T)
-            value = outputscale * np.exp(-0.5 * np.maximum(sq, 0.0))
-            if rows is not None:
-                value = rows[:, None] * value
-            total += value
-            shares.append(np.where(sq >= 0.0, value, 0.0))
-        return total, shares
-
-    def solve(self, kappa: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """w = L⁻¹ κ and u = L⁻ᵀ w = A⁻¹ κ."""
-        w, info = dtrtrs(self.factor, kappa, lower=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"triangular solve failed (LAPACK info {info})")
-        u, info = dtrtrs(self.factor, w, lower=1, trans=1)
-        if info != 0:
-            raise np.linalg.LinAlgError(f"triangular solve failed (LAPACK info {info})")
-        return w, u
-
-    def gradient(
-        self, coefficient: np.ndarray, points: np.ndarray, shares: list[np.ndarray]
-    ) -> np.ndarray:
-        """Σ_i coefficient_ip ∂κ_i(p)/∂p for each row p of `points` (`p x d`)."""
-        gradient = np.zeros_like(points)
-        for (_, lengthscale, _, _, _), share in zip(self.terms, shares, strict=True):
-            weights = coefficient * share
-            gradient += (weights.T @ self.train_x - weights.sum(0)[:, None] * points) / np.square(
-                lengthscale
-            )
-        return gradient
 
 
 def _as_array(candidates: Any, dim: int) -> np.ndarray:

@@ -24,12 +24,11 @@ import math
 
 import numpy as np
 import torch
-from scipy.linalg.lapack import dtrtrs
 from scipy.special import erfc, erfcx
 from torch import Tensor
 
+from simtune.acquisition.cross import TargetCross
 from simtune.models.gp import MultiSourceDerivativeGP
-from simtune.models.kernels import SEKernel
 
 # BoTorch's constants and branch points of log h (`botorch.acquisition.analytic._log_ei_helper`).
 _INV_SQRT_2PI = 1.0 / math.sqrt(2.0 * math.pi)
@@ -73,43 +72,27 @@ class ClosedFormLogEI:
     def __init__(self, model: MultiSourceDerivativeGP, best_f: float) -> None:
         self.model = model
         self.best_f = float(best_f)
-        self._mean = model.mean
-        self._prior = model.prior_variance(model.target)
-        x = model.train_X.numpy()
-        # One term per kernel on the target's covariance: K_f on every point, the target's
-        # gap kernel on its own points: (lengthscale, outputscale, scaled inputs, mask or None).
-        self._terms = [_term(model.kernel, x, None)]
-        gap = model.gaps.get(model.target)
-        if gap is not None:
-            own = (model.train_source == model.target).numpy()
-            if own.any():
-                self._terms.append(_term(gap, x, own.astype(np.float64)))
-        self._x = x
-        # Column-major, as LAPACK's triangular solve (`dtrtrs`, what `scipy.linalg.
-        # solve_triangular` calls) takes it; the diagonal of a Cholesky factor is positive.
-        self._factor = np.asfortranarray(model.cholesky_factor.numpy())
-        self._alpha = model._alpha.numpy()
+        self._cross = TargetCross(model)
 
     def __call__(self, x: Tensor) -> Tensor:
         return log_expected_improvement(self.model, x, self.best_f)
 
     def value_and_grad(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """log EI at the rows of `x` (`m x d`) and its gradient in each row (`m x d`)."""
+        cross = self._cross
         x = np.asarray(x, dtype=np.float64)
         m = x.shape[0]
-        if self._x.shape[0] == 0:
-            mean = np.full(m, self._mean)
-            variance = np.full(m, self._prior)
+        if cross.n == 0:
+            mean = np.full(m, cross.mean)
+            variance = np.full(m, cross.prior)
             grad_mean = grad_variance = np.zeros_like(x)
         else:
-            kernels = [_cross(term, x) for term in self._terms]
-            cross = kernels[0] if len(kernels) == 1 else sum(kernels)  # n x m
-            whitened, _ = dtrtrs(self._factor, cross, lower=1)
-            back, _ = dtrtrs(self._factor, whitened, lower=1, trans=1)
-            mean = self._mean + cross.T @ self._alpha
-            variance = self._prior - np.square(whitened).sum(0)
-            grad_mean = self._kernel_gradient(kernels, x, self._alpha[:, None])
-            grad_variance = self._kernel_gradient(kernels, x, -2.0 * back)
+            kappa, shares = cross.covariance(x)
+            whitened, back = cross.solve(kappa)
+            mean = cross.mean + kappa.T @ cross.alpha
+            variance = cross.prior - np.square(whitened).sum(0)
+            grad_mean = cross.gradient(cross.alpha[:, None], x, shares)
+            grad_variance = cross.gradient(-2.0 * back, x, shares)
         # σ = √max(σ², 10⁻¹²) (σ² floored at 0 first): no gradient where a floor is active.
         passes = variance >= _MIN_VARIANCE
         sigma = np.sqrt(np.maximum(np.maximum(variance, 0.0), _MIN_VARIANCE))
@@ -120,32 +103,6 @@ class ClosedFormLogEI:
             :, None
         ]
         return log_h + np.log(sigma), grad
-
-    def _kernel_gradient(
-        self, kernels: list[np.ndarray], x: np.ndarray, weights: np.ndarray
-    ) -> np.ndarray:
-        """Σ_i w_i ∇_x k(x, x_i) for each row of `x` (`weights`: `n x m` or `n x 1`)."""
-        total = np.zeros_like(x)
-        for (lengthscale, _, _, _), k in zip(self._terms, kernels, strict=True):
-            weighted = k * weights  # n x m
-            total -= (weighted.sum(0)[:, None] * x - weighted.T @ self._x) / lengthscale**2
-        return total
-
-
-def _term(kernel: SEKernel, x: np.ndarray, mask: np.ndarray | None) -> tuple:
-    """(lengthscale, outputscale, (X / l, ‖X / l‖²), mask) of one kernel term."""
-    lengthscale = kernel.lengthscale.numpy()
-    scaled = x / lengthscale
-    return lengthscale, float(kernel.outputscale), (scaled, np.square(scaled).sum(-1)), mask
-
-
-def _cross(term: tuple, x: np.ndarray) -> np.ndarray:
-    """k(X, x) of one kernel term (`n x m`), in the operations of `SEKernel.__call__`."""
-    lengthscale, outputscale, (scaled, norms), mask = term
-    b = x / lengthscale
-    sq = norms[:, None] + np.square(b).sum(-1)[None, :] - 2.0 * (scaled @ b.T)
-    k = outputscale * np.exp(-0.5 * np.maximum(sq, 0.0))
-    return k if mask is None else k * mask[:, None]
 
 
 def _log_h_and_slope(u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
