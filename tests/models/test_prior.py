@@ -6,7 +6,9 @@ Oracles: exact GP samples drawn with numpy at the design points from known hyper
 
 from __future__ import annotations
 
+import logging
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -170,6 +172,29 @@ def test_the_gap_refit_recovers_noise_and_gap_variance_of_a_sample() -> None:
     # Exactly repeated evaluations take over the noise when they have >= 3 degrees of freedom.
     fixed = fit_gap(X, differences, lengthscale, outputscale=0.05, noise=0.1, repeats=(0.01, 3))
     assert fixed.robot_noise == pytest.approx(0.01) and fixed.repeats == 3
+
+
+def test_the_gap_refit_survives_a_variance_driven_to_zero(caplog: pytest.LogCaptureFixture) -> None:
+    # 119 real - sim pairs of a pendulum trial (paper DMP, ±5 box, prior fitted from the
+    # simulator; rounded to 2 decimals): 39 % of the robot rollouts fell, the simulator's never.
+    # An unbounded fit drives the softplus-parametrized gap variance to exactly 0 here, where the
+    # log-normal prior is undefined; the refit then kept the initial values and warned.
+    data = np.load(Path(__file__).parent / "data" / "pendulum-gap-pairs.npz")
+    with caplog.at_level(logging.WARNING, logger="simtune.models.prior"):
+        estimate = fit_gap(
+            data["X"],
+            data["differences"],
+            data["lengthscale"],
+            outputscale=float(data["outputscale"]),
+            noise=float(data["noise"]),
+            sim_noise=float(data["sim_noise"]),
+        )
+    assert not [r for r in caplog.records if "gap refit failed" in r.getMessage()]
+    assert estimate.pairs == 119
+    # Refitted: the falls make the differences vary far more than the initial gap prior says.
+    initial = float(data["outputscale"])
+    assert np.isfinite(estimate.outputscale) and estimate.outputscale > 50 * initial
+    assert np.isfinite(estimate.robot_noise) and estimate.robot_noise > 0
 
 
 def test_prior_to_dict_round_trips_the_numbers() -> None:

@@ -467,43 +467,59 @@ def fit_gap(
     ls = torch.as_tensor(np.asarray(lengthscale, dtype=np.float64), dtype=DTYPE).reshape(1, -1)
     floor = 1e-8 * outputscale
     from_repeats = repeats is not None and repeats[1] >= 3 and math.isfinite(repeats[0])
-    kernel = ScaleKernel(
-        RBFKernel(ard_num_dims=X.shape[1]),
-        outputscale_prior=LogNormalPrior(
-            torch.tensor(math.log(outputscale), dtype=DTYPE), torch.tensor(2.0, dtype=DTYPE)
-        ),
-    )
-    if from_repeats:
-        total = max(float(repeats[0]), floor) + sim_noise  # type: ignore[index]
-        likelihood = FixedNoiseGaussianLikelihood(noise=torch.full((r.shape[0],), total))
-    else:
-        likelihood = GaussianLikelihood(
-            noise_prior=LogNormalPrior(
-                torch.tensor(math.log(noise + sim_noise), dtype=DTYPE),
-                torch.tensor(2.0, dtype=DTYPE),
+
+    def fitted(bounded: bool) -> Any:
+        # bounded: the gap variance kept above `floor`. Without the bound (the first try, as
+        # before), a gap the data do not support can drive the softplus-parametrized variance
+        # to exactly 0, where the log-normal prior is undefined and the fit raises.
+        kernel = ScaleKernel(
+            RBFKernel(ard_num_dims=X.shape[1]),
+            outputscale_prior=LogNormalPrior(
+                torch.tensor(math.log(outputscale), dtype=DTYPE), torch.tensor(2.0, dtype=DTYPE)
             ),
-            noise_constraint=GreaterThan(floor),
+            **({"outputscale_constraint": GreaterThan(floor)} if bounded else {}),
         )
-    model = SingleTaskGP(
-        X,
-        r,
-        likelihood=likelihood,
-        covar_module=kernel,
-        mean_module=ZeroMean(),
-        outcome_transform=None,
-        input_transform=None,
-    ).to(DTYPE)
-    model.covar_module.base_kernel.lengthscale = ls
-    model.covar_module.base_kernel.raw_lengthscale.requires_grad_(False)
-    model.covar_module.outputscale = torch.tensor(outputscale, dtype=DTYPE)
-    if not from_repeats:
-        model.likelihood.noise = torch.tensor(noise + sim_noise, dtype=DTYPE)
-    mll = ExactMarginalLogLikelihood(model.likelihood, model)
+        if from_repeats:
+            total = max(float(repeats[0]), floor) + sim_noise  # type: ignore[index]
+            likelihood = FixedNoiseGaussianLikelihood(noise=torch.full((r.shape[0],), total))
+        else:
+            likelihood = GaussianLikelihood(
+                noise_prior=LogNormalPrior(
+                    torch.tensor(math.log(noise + sim_noise), dtype=DTYPE),
+                    torch.tensor(2.0, dtype=DTYPE),
+                ),
+                noise_constraint=GreaterThan(floor),
+            )
+        model = SingleTaskGP(
+            X,
+            r,
+            likelihood=likelihood,
+            covar_module=kernel,
+            mean_module=ZeroMean(),
+            outcome_transform=None,
+            input_transform=None,
+        ).to(DTYPE)
+        model.covar_module.base_kernel.lengthscale = ls
+        model.covar_module.base_kernel.raw_lengthscale.requires_grad_(False)
+        model.covar_module.outputscale = torch.tensor(outputscale, dtype=DTYPE)
+        if not from_repeats:
+            model.likelihood.noise = torch.tensor(noise + sim_noise, dtype=DTYPE)
+        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
+        return model
+
     try:
-        fit_gpytorch_mll(mll)
-    except Exception as error:
-        logger.warning("gap refit failed (%s); keeping the current values", error)
-        return GapEstimate(outputscale, noise, int(r.shape[0]), 0)
+        model = fitted(bounded=False)
+    except Exception as first:
+        try:
+            model = fitted(bounded=True)
+        except Exception as error:
+            logger.warning(
+                "gap refit failed (%s; before, with the variance unbounded: %s); keeping the "
+                "current values",
+                error,
+                first,
+            )
+            return GapEstimate(outputscale, noise, int(r.shape[0]), 0)
     gap = float(model.covar_module.outputscale.detach())
     if from_repeats:
         robot = max(float(repeats[0]), floor)  # type: ignore[index]
