@@ -176,6 +176,22 @@ def test_sweep_resumes_after_the_runner_is_killed(tmp_path: Path) -> None:
     assert len(load_records(out)) == 6
 
 
+def test_a_sweep_job_does_not_depend_on_the_blas_thread_setting(tmp_path: Path) -> None:
+    # A multi-threaded BLAS sums in another order (~1e-13 in the objective's values here), and
+    # a GP method's runs then part at a near-tie; each job runs with one BLAS thread.
+    values = {}
+    for threads in ("1", "2"):
+        env = {**os.environ, "OMP_NUM_THREADS": threads, "OPENBLAS_NUM_THREADS": threads}
+        out = tmp_path / f"threads-{threads}"
+        subprocess.run(_bench_command(out, 1), capture_output=True, text=True, check=True, env=env)
+        values[threads] = {
+            str(p.relative_to(out)): json.loads(p.read_text())["values"]
+            for p in sorted(out.rglob("*.json"))
+        }
+    assert len(values["1"]) == 6
+    assert values["1"] == values["2"]
+
+
 def test_dask_local_cluster_gives_the_same_results_as_the_local_pool(tmp_path: Path) -> None:
     import distributed
 

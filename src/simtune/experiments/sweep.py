@@ -66,14 +66,20 @@ def execute(
     Never raises for a failing job: the traceback goes to `<path minus .json>.error.json`.
     """
     import torch
+    from threadpoolctl import threadpool_limits
 
-    # Several jobs share a few cores: one thread each avoids oversubscription.
+    # Several jobs share a few cores: one thread each avoids oversubscription. BLAS too, for the
+    # whole job (not only inside decisions): a multi-threaded BLAS sums in another order, so
+    # with OPENBLAS_NUM_THREADS unset a job's numbers differed from the same job's under
+    # OPENBLAS_NUM_THREADS=1 by ~1e-13, enough for two runs of a GP method to part at a
+    # near-tie. With one thread everywhere a job's result does not depend on the environment.
     torch.set_num_threads(1)
     target = Path(path)
     error_path = target.with_name(target.name.removesuffix(".json") + ERROR_SUFFIX)
     start, cpu_start = time.perf_counter(), time.process_time()
     try:
-        record = runner(job)
+        with threadpool_limits(limits=1):
+            record = runner(job)
         record["wall_time"] = time.perf_counter() - start
         # CPU seconds of the worker process: what the job costs on any machine, however loaded
         # (exact for the local pool, one job per process at a time).
