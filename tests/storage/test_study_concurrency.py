@@ -1,4 +1,5 @@
-"""Several processes on one store: one query told twice, one study shared, studies side by side.
+"""Several processes on one store: one query told twice, one study shared, studies side by side,
+and a long optimizer update that must not hold the file's write lock.
 
 Each worker is a separate Python process that loads the study, reports "ready", and waits for
 a go-file, so the processes really overlap.
@@ -75,6 +76,93 @@ result = simtune.optimize(optimizer, lambda t: objective(t.tolist()), budget={bu
                           storage={path!r}, study="trial-{seed}")
 print(json.dumps({{"theta": result.theta.tolist()}}))
 """
+
+# A tell whose optimizer update takes 3 s (the time a GP fit on hundreds of points takes): it
+# touches `updating` when the update starts. The wrapper only delays the real update.
+SLOW_TELL = """
+study = Study.load({path!r}, {name!r})
+print("ready", flush=True)
+while not go.exists():
+    time.sleep(0.001)
+query_id = {query_id!r}
+query = study.ask() if query_id is None else query_id
+update = study.optimizer.tell
+def slow(*args, **keywords):
+    Path({updating!r}).touch()
+    time.sleep(3.0)
+    return update(*args, **keywords)
+study.optimizer.tell = slow
+try:
+    study.tell(query, 1.0)
+    print(json.dumps({{"told": 1.0}}))
+except AlreadyToldError as error:
+    print(json.dumps({{"refused": str(error)}}))
+"""
+
+# While the other process is inside its update: ask and tell (study `name`), giving up on a
+# lock after 1 s.
+QUICK_TELL = """
+study = Study.load({path!r}, {name!r}, timeout=1.0)
+print("ready", flush=True)
+while not Path({updating!r}).exists():
+    time.sleep(0.001)
+start = time.perf_counter()
+query_id = {query_id!r}
+query = study.ask() if query_id is None else query_id
+study.tell(query, 2.0)
+print(json.dumps({{"seconds": time.perf_counter() - start}}))
+"""
+
+
+def test_a_long_update_in_one_study_does_not_lock_the_others_out(tmp_path):
+    """A tell used to update its optimizer inside the file's write transaction, so a long
+    update (a prior fit at d = 60 took more than 30 s) made every other study in the same
+    file fail with DatabaseLockedError."""
+    path = tmp_path / "s.sqlite3"
+    updating = str(tmp_path / "updating")
+    for name in ("slow", "quick"):
+        Study.create(path, name, make_hci()).close()
+    slow, quick = _together(
+        tmp_path,
+        [
+            SLOW_TELL.format(path=str(path), name="slow", query_id=None, updating=updating),
+            QUICK_TELL.format(path=str(path), name="quick", query_id=None, updating=updating),
+        ],
+    )
+    assert slow == {"told": 1.0}
+    assert quick["seconds"] < 2.5  # it did not wait for the 3 s update
+    for name, value in (("slow", 1.0), ("quick", 2.0)):
+        with Study.load(path, name, snapshots=False) as replayed, Study.load(path, name) as fast:
+            assert [trial.value for trial in replayed.trials if trial.state == "told"] == [value]
+            assert_same_theta(fast.theta, replayed.theta)
+            assert fast.snapshot_note.startswith("restored")
+
+
+def test_a_tell_overtaken_during_its_update_is_refused_and_writes_nothing(tmp_path):
+    """The other process tells the same query while this one is updating: this one must see
+    that the file moved on, and then refuse as if it had come second."""
+    path = tmp_path / "s.sqlite3"
+    updating = str(tmp_path / "updating")
+    with Study.create(path, "s", make_hci()) as study:
+        query = study.ask()
+    slow, quick = _together(
+        tmp_path,
+        [
+            SLOW_TELL.format(path=str(path), name="s", query_id=query.id, updating=updating),
+            QUICK_TELL.format(path=str(path), name="s", query_id=query.id, updating=updating),
+        ],
+    )
+    assert quick["seconds"] < 2.5  # told while the other process was still updating
+    assert f"query {query.id} was already told" in slow["refused"]
+    connection = sqlite3.connect(path)
+    tells = connection.execute("SELECT query_id, value FROM events WHERE kind = 'tell'").fetchall()
+    connection.close()
+    assert tells == [(query.id, 2.0)]
+    expected = make_hci()
+    expected.tell(expected.ask().id, 2.0)
+    with Study.load(path, "s") as loaded:
+        assert_same_theta(loaded.theta, expected.theta)
+        assert loaded.optimizer.ask().id == expected.ask().id
 
 
 def test_two_processes_telling_the_same_query_one_wins_one_is_refused(tmp_path):

@@ -306,6 +306,12 @@ def count_retracted(connection: Connection, study_id: int) -> int:
     return int(rows[0][0])
 
 
+def last_seq(connection: Connection, study_id: int) -> int:
+    """The sequence number of the study's newest event, retracted or not (0 without events)."""
+    rows = connection.read("SELECT max(seq) FROM events WHERE study_id = ?", (study_id,))
+    return int(rows[0][0] or 0)
+
+
 def retract_events(connection: Connection, study_id: int, from_seq: int, when: str) -> int:
     """Mark every live event from `from_seq` on retracted (inside a write transaction)."""
     cursor = connection.execute(

@@ -145,43 +145,49 @@ def events_digest(events: Iterable[Event]) -> str:
     return digest.hexdigest()
 
 
-def write_snapshot(
-    connection: Connection,
+def snapshot_row(
     study_id: int,
     seq: int,
     n_retracted: int,
     optimizer: Optimizer,
     versions: Mapping[str, str],
     events: Iterable[Event],
-) -> bool:
-    """Store the optimizer's state after event `seq` (inside a write); False if it has none.
+) -> tuple[object, ...] | None:
+    """The `snapshots` row of the optimizer's state after event `seq`, encoded without
+    touching the file (so that a caller can encode before it takes the write lock); None if
+    the optimizer has no state to store.
 
     `events` are the study's live events up to `seq`; their digest ties the snapshot to them,
     so that an edited event file is replayed (and its divergence reported), not papered over.
     """
-    if connection.schema_version < 3:
-        return False
     state = optimizer.snapshot()
     if state is None:
-        return False
+        return None
     document, arrays = encode(state)
+    return (
+        study_id,
+        seq,
+        n_retracted,
+        events_digest(events),
+        ENCODING,
+        STATE_FORMAT,
+        dumps(dict(versions)),
+        document,
+        arrays,
+        checksum(document, arrays),
+        now(),
+    )
+
+
+def insert_snapshot(connection: Connection, row: tuple[object, ...]) -> bool:
+    """Store a row from :func:`snapshot_row` (inside a write); False on a pre-snapshot file."""
+    if connection.schema_version < 3:
+        return False
     connection.execute(
         "INSERT OR REPLACE INTO snapshots (study_id, seq, n_retracted, events_digest, encoding, "
         "format, versions, state, arrays, checksum, created_at) "
         "VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)",
-        (
-            study_id,
-            seq,
-            n_retracted,
-            events_digest(events),
-            ENCODING,
-            STATE_FORMAT,
-            dumps(dict(versions)),
-            document,
-            arrays,
-            checksum(document, arrays),
-            now(),
-        ),
+        row,
     )
     return True
 

@@ -63,6 +63,7 @@ from simtune.storage.records import (
     count_retracted,
     insert_event,
     insert_study,
+    last_seq,
     now,
     read_events,
     read_header,
@@ -71,7 +72,7 @@ from simtune.storage.records import (
 )
 from simtune.storage.replay import apply_event, installed_versions, rebuild_optimizer
 from simtune.storage.schema import DEFAULT_TIMEOUT, Connection, open_store
-from simtune.storage.snapshot import load_snapshot, write_snapshot
+from simtune.storage.snapshot import insert_snapshot, load_snapshot, snapshot_row
 from simtune.storage.views import StudyView
 
 logger = logging.getLogger(__name__)
@@ -312,40 +313,51 @@ class Study(StudyView):
         """
         self._check_usable()
         identifier = query.id if isinstance(query, Query) else query
-        stage = "checking"
-        try:
-            with self._connection.write(
-                f"record the value of query {identifier!r} in {self.name!r}"
-            ):
-                self.sync()
-                pending, number, ran = self._optimizer.check_tell(identifier, value, theta=theta)
-                check_magnitudes(pending.id, number, ran)
-                self._check_asked(pending)
-                event = Event(self._next_seq, "tell", pending.id, now(), theta=ran, value=number)
-                insert_event(self._connection, self._header.study_id, event)
-                # Tell the optimizer before committing: if its update fails on this value, the
-                # transaction is rolled back and the file never holds an event replay would
-                # choke on.
-                stage = "applying"
+        while True:
+            self.sync()
+            pending, number, ran = self._optimizer.check_tell(identifier, value, theta=theta)
+            check_magnitudes(pending.id, number, ran)
+            self._check_asked(pending)
+            event = Event(self._next_seq, "tell", pending.id, now(), theta=ran, value=number)
+            # The optimizer takes the value before anything is written, so a value it rejects
+            # never reaches the file (replay would choke on it). It does so outside the write
+            # lock: an update can take tens of seconds (a GP fit on hundreds of points), and
+            # every other study in the same file would wait for it.
+            try:
                 self._apply(event)
-                stage = "committing"
-                self._write_snapshot(event.seq, self._events)
-        except ReplayError as error:
-            if stage != "applying":
-                raise
-            self._restore()
-            raise RejectedTellError(
-                f"the optimizer of study {self.name!r} cannot use value {number!r} at theta "
-                f"{json.dumps(ran.tolist())} for query {pending.id} "
-                f"({_cause(error)}); nothing was written"
-            ) from error
-        except BaseException as error:
-            if stage == "committing":  # the commit failed after the optimizer took the value
+            except ReplayError as error:
+                self._restore()
+                raise RejectedTellError(
+                    f"the optimizer of study {self.name!r} cannot use value {number!r} at theta "
+                    f"{json.dumps(ran.tolist())} for query {pending.id} "
+                    f"({_cause(error)}); nothing was written"
+                ) from error
+            row = self._snapshot_row(event.seq, self._events)
+            try:
+                with self._connection.write(
+                    f"record the value of query {identifier!r} in {self.name!r}"
+                ):
+                    # Another process may have written to this study meanwhile (a second
+                    # terminal told the same query, or undid a value): then this state is not
+                    # the file's, so nothing is written and the tell starts again from the file.
+                    study_id = self._header.study_id
+                    raced = last_seq(self._connection, study_id) != event.seq - 1 or (
+                        count_retracted(self._connection, study_id) != self._n_retracted
+                    )
+                    if not raced:
+                        insert_event(self._connection, study_id, event)
+                        if row is not None:
+                            insert_snapshot(self._connection, row)
+            except BaseException as error:  # not committed, but the optimizer took the value
                 try:
                     self._restore()
                 except BaseException:
                     self._broken = error
-            raise
+                raise
+            if not raced:
+                break
+            logger.info("study %r: changed by another process during a tell; again", self.name)
+            self._restore()
         logger.info("study %r: told query %d = %r", self.name, pending.id, number)
         return self.trial(pending.id)
 
@@ -601,14 +613,19 @@ class Study(StudyView):
         logger.info("study %r: %s", self.name, self.snapshot_note)
 
     def _write_snapshot(self, seq: int, events: list[Event]) -> None:
-        """Store the optimizer state after event `seq` in the current write transaction.
+        """Store the optimizer state after event `seq` in the current write transaction."""
+        row = self._snapshot_row(seq, events)
+        if row is not None:
+            insert_snapshot(self._connection, row)
+
+    def _snapshot_row(self, seq: int, events: list[Event]) -> tuple[object, ...] | None:
+        """The encoded snapshot of the optimizer state after event `seq` (None: none to store).
 
         A state that cannot be encoded is a bug, not a reason to lose the event: it is
         logged and the study simply has no newer snapshot (it is replayed next time).
         """
         try:
-            write_snapshot(
-                self._connection,
+            return snapshot_row(
                 self._header.study_id,
                 seq,
                 self._n_retracted,
@@ -618,6 +635,7 @@ class Study(StudyView):
             )
         except (TypeError, ValueError, NotImplementedError) as error:
             logger.warning("study %r: no snapshot after event %d (%s)", self.name, seq, error)
+            return None
 
     def _restore(self) -> None:
         """Rebuild the optimizer from the file after it failed on an event that was not kept."""
