@@ -174,3 +174,73 @@ def test_bad_settings_are_rejected_with_clear_errors() -> None:
         GIBO(X0, bounds=BOUNDS, hyperparameters="simulator", hyperpriors={})
     radius = HCIGIBO(X0, hyperparameters="simulator", prior_radius=0.1, prior_design=4)
     assert np.all(radius.ask().theta == X0)
+
+
+def make_rough_real(seed: int = 1):
+    """A robot whose difference to the simulator varies far more than the simulator does."""
+    rng = np.random.default_rng(seed)
+
+    def real(theta: np.ndarray) -> float:
+        return sim(theta) + 6.0 * np.sin(9 * theta[0] + 7 * theta[1]) + 0.01 * rng.standard_normal()
+
+    return real
+
+
+def _run_narrowing(cls, real, budget=20, **keywords):
+    optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, **keywords)
+    estimates: list[float] = []
+    refine = optimizer._refine
+
+    def recording() -> None:  # the gap variance of every refinement, as fitted
+        before = optimizer.gap_estimate
+        refine()
+        if optimizer.gap_estimate is not before:
+            estimates.append(optimizer.gap_estimate.outputscale)
+
+    optimizer._refine = recording
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", PriorWarning)
+        simtune.optimize(optimizer, real, sim=sim, budget=budget)
+    narrowed = [w for w in caught if "narrowed" in str(w.message)]
+    return optimizer, estimates, narrowed
+
+
+@pytest.mark.parametrize("cls", [HCIGIBO, SHCIGIBO])
+def test_a_robot_that_varies_more_than_the_simulator_narrows_the_search(cls) -> None:
+    optimizer, estimates, narrowed = _run_narrowing(cls, make_rough_real())
+    prior = optimizer.prior
+    signal = prior.outputscale
+    # The scale is the smallest √(σ_f²/gap) over the refinements so far (it only shrinks).
+    expected = min([1.0, *(np.sqrt(signal / g) for g in estimates if g > signal)])
+    assert expected < 0.8, estimates  # the gap really was larger than σ_f²
+    assert optimizer.trust_scale == pytest.approx(expected, rel=1e-12)
+    assert np.allclose(optimizer.lengthscale, prior.search_lengthscale * expected, rtol=1e-12)
+    assert optimizer.delta == pytest.approx(prior.delta * expected, rel=1e-12)
+    assert len(narrowed) == 1 and "exceeds the simulator's signal variance" in str(
+        narrowed[0].message
+    )
+    if cls is SHCIGIBO:
+        gap = optimizer.model.gaps[optimizer._gap_index()]
+        assert np.allclose(gap.lengthscale.numpy(), prior.search_lengthscale * expected)
+        trace = prior.outputscale * np.sum((prior.search_lengthscale * expected) ** -2.0)
+        assert optimizer.beta == pytest.approx(1e-3 * trace, rel=1e-10)
+
+
+def test_narrowing_can_be_switched_off_and_leaves_given_values_alone() -> None:
+    off, _, narrowed = _run_narrowing(HCIGIBO, make_rough_real(), narrow_on_gap=False)
+    assert off.trust_scale == 1.0 and not narrowed
+    assert np.allclose(off.lengthscale, off.prior.search_lengthscale)
+    given, _, _ = _run_narrowing(HCIGIBO, make_rough_real(), lengthscale=0.3, delta=0.1)
+    assert given.trust_scale < 1.0  # the robot's pairs did show the large gap
+    assert np.allclose(given.lengthscale, 0.3) and given.delta == 0.1
+
+
+def test_a_robot_close_to_the_simulator_runs_exactly_as_without_narrowing() -> None:
+    runs = [
+        _run_narrowing(SHCIGIBO, make_real(0.05), narrow_on_gap=switch)[0]
+        for switch in (True, False)
+    ]
+    assert runs[0].trust_scale == 1.0
+    assert [q.theta.tolist() for q, _ in runs[0].history] == [
+        q.theta.tolist() for q, _ in runs[1].history
+    ]

@@ -279,11 +279,13 @@ def run_trial(job_dict: dict[str, Any]) -> dict[str, Any]:
             for u in optimizer.updates
         ],
         "seconds": trial.seconds,
-        # hyperparameters="simulator": the fitted prior and the last robot-noise estimate.
+        # hyperparameters="simulator": the fitted prior, the last robot-noise estimate and the
+        # factor by which the robot's pairs narrowed the lengthscales and δ (narrow_on_gap).
         **(
             {
                 "prior": optimizer.prior.to_dict(),
                 "robot_noise": optimizer.noise,
+                "trust_scale": optimizer.trust_scale,
                 "gap_estimate": None
                 if optimizer.gap_estimate is None
                 else asdict(optimizer.gap_estimate),

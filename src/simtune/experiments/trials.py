@@ -48,6 +48,8 @@ class TrialRecord:
         seconds: wall time of this call (a resumed trial counts only the resumed part).
         config: the optimizer's configuration (or the baseline's settings).
         stop_reason: why the run ended.
+        trust_scale: with hyperparameters="simulator", the factor by which the robot's real − sim
+            pairs narrowed the fitted lengthscales and δ (1: not narrowed; `narrow_on_gap`).
     """
 
     method: str
@@ -59,6 +61,7 @@ class TrialRecord:
     seconds: float
     config: dict[str, Any] = field(default_factory=dict)
     stop_reason: str = "budget"
+    trust_scale: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -177,6 +180,7 @@ def run_trial(
     )
     record.n_sim = trial.result.n_sim
     record.stop_reason = trial.result.stop_reason
+    record.trust_scale = getattr(trial.optimizer, "trust_scale", None)
     return record
 
 

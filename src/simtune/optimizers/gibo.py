@@ -146,6 +146,7 @@ class GIBOConfig(OptimizerConfig):
     evaluate_incumbent: bool | None = None
     prior_design: int | None = None
     prior_radius: Any = None
+    narrow_on_gap: bool = True
 
     def __post_init__(self) -> None:
         check_direction(self.direction)
@@ -330,6 +331,10 @@ class GIBO(Optimizer):
             override the fitted ones.
         prior_design: simulator runs of the prior design (hyperparameters="simulator").
         prior_radius: half-width around x0 restricting the prior design region.
+        narrow_on_gap: with hyperparameters="simulator", shrink the fitted lengthscales and δ
+            (never grow them back) once the gap variance fitted from the robot's real − sim
+            pairs exceeds σ_f²: by √(σ_f²/gap), so that a step's predicted change of f counts
+            the robot's own variation (default True; docs/deviations.md F9).
         hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to pick the starts.
@@ -654,6 +659,8 @@ class GIBO(Optimizer):
         self._pairs: list[tuple[np.ndarray, float, float]] = []
         self._refined_pairs = 0
         self._noise_warned = False
+        #: Factor on the fitted lengthscales and δ set by the robot's pairs (1: not narrowed).
+        self.trust_scale = 1.0
 
     @property
     def _prior_source(self) -> str:
@@ -742,6 +749,61 @@ class GIBO(Optimizer):
                 stacklevel=2,
             )
         self._apply_refinement(noise, estimate.outputscale)
+        if self.settings.narrow_on_gap:
+            self._narrow_on_gap(estimate.outputscale, estimate.pairs)
+
+    def _narrow_on_gap(self, gap_outputscale: float, pairs: int) -> None:
+        """Shrink the lengthscales and δ when the robot varies more than the simulator.
+
+        The fitted prior describes the simulator. Once the robot's pairs say that real − sim
+        varies more than the simulator itself (gap variance above σ_f²), a step sized by the
+        simulator's lengthscales changes the robot's f by more than the model expects (on the
+        pendulum with the paper's box, into falls the simulator never has). Scaling l and δ
+        by √(σ_f²/gap) keeps the predicted change per step, σ² ‖s/l‖², at the simulator's. The
+        scale only shrinks, so a later, milder gap estimate does not widen the search again.
+        """
+        signal = float(self.model.kernel.outputscale)
+        if not gap_outputscale > signal:
+            return
+        scale = math.sqrt(signal / gap_outputscale)
+        if scale >= self.trust_scale:
+            return
+        factor = scale / self.trust_scale
+        if self.trust_scale == 1.0:
+            import warnings
+
+            from simtune.models.prior import PriorWarning
+
+            warnings.warn(
+                f"the gap variance fitted from {pairs} real - sim pairs ({gap_outputscale:.3g}) "
+                f"exceeds the simulator's signal variance ({signal:.3g}): the robot varies more "
+                f"than the simulator, so the lengthscales and delta are narrowed to {scale:.3g}x "
+                "the fitted ones (narrow_on_gap)",
+                PriorWarning,
+                stacklevel=2,
+            )
+        self.trust_scale = scale
+        if "delta" not in self._given:
+            self.delta *= factor
+        if "lengthscale" not in self._given:
+            self._rescale_lengthscales(factor)
+
+    def _rescale_lengthscales(self, factor: float) -> None:
+        """Multiply the lengthscales of f (and of fitted gaps) by `factor`, keeping the data."""
+        model = self.model
+        self.kernel = SEKernel(model.kernel.lengthscale * factor, model.kernel.outputscale)
+        self.model = MultiSourceDerivativeGP(
+            model.train_X,
+            model.train_Y,
+            model.train_source,
+            kernel=self.kernel,
+            noise=model.noise,
+            gaps=self._rescaled_gaps(factor),
+            mean=model.mean,
+        )
+
+    def _rescaled_gaps(self, factor: float) -> dict[int, SEKernel]:
+        return dict(self.model.gaps)
 
     def _gap_kernel(self) -> SEKernel | None:
         return None

@@ -288,6 +288,19 @@ class SHCIGIBO(HCIGIBO):
         )
         super()._apply_refinement(noise, gap_outputscale)
 
+    def _rescale_lengthscales(self, factor: float) -> None:
+        super()._rescale_lengthscales(factor)
+        if not self._beta_given:  # β is in units of σ_f² Σ l⁻²
+            self.beta /= factor**2
+
+    def _rescaled_gaps(self, factor: float) -> dict[int, SEKernel]:
+        # The gap's lengthscales are the fitted ones unless the simulator's prior states them.
+        gaps = dict(self.model.gaps)
+        if self.settings.priors[self._prior_source].lengthscale is None:
+            index = self._gap_index()
+            gaps[index] = SEKernel(gaps[index].lengthscale * factor, gaps[index].outputscale)
+        return gaps
+
     def _sim_cap(self) -> int:
         return 10 * self.dim if self._max_sim is None else int(self._max_sim)
 
