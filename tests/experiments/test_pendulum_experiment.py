@@ -119,6 +119,15 @@ def test_configurations_store_the_dmp_under_its_new_name() -> None:
         replace(CONFIGS["tuned"], dmp="exact")
 
 
+def test_the_configurations_without_hand_tuning_narrow_on_the_robots_gap() -> None:
+    for name, config in CONFIGS.items():
+        kwargs = config.optimizer_kwargs("shci-real", "corrected", seed=0)
+        fitted = config.hyperparameters == "simulator"
+        assert kwargs.get("narrow_on_gap", False) is fitted, name
+        built = config.optimizer_config("hci-real", "corrected", seed=0)
+        assert built.narrow_on_gap is fitted, name
+
+
 def test_the_trajectory_plot_reads_a_record_with_the_earlier_dmp_name(
     tmp_path: Path, monkeypatch: pytest.MonkeyPatch
 ) -> None:

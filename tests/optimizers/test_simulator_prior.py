@@ -187,6 +187,7 @@ def make_rough_real(seed: int = 1):
 
 
 def _run_narrowing(cls, real, budget=20, **keywords):
+    keywords = {"narrow_on_gap": True, **keywords}
     optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, **keywords)
     estimates: list[float] = []
     refine = optimizer._refine
@@ -226,7 +227,9 @@ def test_a_robot_that_varies_more_than_the_simulator_narrows_the_search(cls) -> 
         assert optimizer.beta == pytest.approx(1e-3 * trace, rel=1e-10)
 
 
-def test_narrowing_can_be_switched_off_and_leaves_given_values_alone() -> None:
+def test_narrowing_is_off_by_default_and_leaves_given_values_alone() -> None:
+    default = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
+    assert default.settings.narrow_on_gap is False
     off, _, narrowed = _run_narrowing(HCIGIBO, make_rough_real(), narrow_on_gap=False)
     assert off.trust_scale == 1.0 and not narrowed
     assert np.allclose(off.lengthscale, off.prior.search_lengthscale)

@@ -68,6 +68,9 @@ class PendulumConfig:
     #: constant prior mean of the cost (the optimizers' `mean`): None for 0, or "first" for the
     #: first robot cost c(θ₀) (known after one rollout; robot data only).
     mean: float | str | None = None
+    #: hyperparameters="simulator": narrow the fitted lengthscales and δ once the robot's
+    #: real − sim pairs show a gap larger than σ_f² (the optimizers' `narrow_on_gap`).
+    narrow_on_gap: bool = False
 
     def __post_init__(self) -> None:
         """Store the DMP form under its canonical name (an earlier name such as "reference" is
@@ -123,6 +126,7 @@ class PendulumConfig:
                 "eta": self.eta,
                 "convention": convention,
                 "seed": seed,
+                **({"narrow_on_gap": True} if self.narrow_on_gap else {}),
             }
         kwargs: dict[str, Any] = {
             "lengthscale": self.lengthscale,
@@ -156,7 +160,7 @@ def _from_simulator(name: str, dmp: str) -> PendulumConfig:
     """A configuration with nothing hand-tuned: every kernel value is fitted from the simulator
     (NaN marks the fields the fit replaces)."""
     unset = dict.fromkeys(_FITTED_FIELDS, math.nan)
-    return PendulumConfig(name, **unset, dmp=dmp, hyperparameters="simulator")
+    return PendulumConfig(name, **unset, dmp=dmp, hyperparameters="simulator", narrow_on_gap=True)
 
 
 _TUNED = PendulumConfig(
@@ -192,9 +196,11 @@ CONFIGS = {
     "tuned-mean": replace(_TUNED, name="tuned-mean", mean="first"),
     # Zero hand-tuning (issue 14): the kernel hyperparameters, δ and β fitted from the
     # simulator at 10·d = 240 simulator rollouts before the first robot rollout; the robot's
-    # noise re-estimated from real − sim pairs. The published DMP, as `tuned`.
+    # noise re-estimated from real − sim pairs, and the lengthscales and δ narrowed if those
+    # pairs show a gap larger than σ_f² (it never is here). The published DMP, as `tuned`.
     "simulator": _from_simulator("simulator", dmp="published"),
-    # The same with the paper's DMP (normalized, h = 1) and its ±5 box, as `paper`.
+    # The same with the paper's DMP (normalized, h = 1) and its ±5 box, as `paper`: here the
+    # robot falls where the simulator does not, and the narrowing keeps it up.
     "paper-simulator": _from_simulator("paper-simulator", dmp="normalized"),
 }
 DEFAULT_CONFIG = "tuned"

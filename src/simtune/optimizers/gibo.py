@@ -146,7 +146,7 @@ class GIBOConfig(OptimizerConfig):
     evaluate_incumbent: bool | None = None
     prior_design: int | None = None
     prior_radius: Any = None
-    narrow_on_gap: bool = True
+    narrow_on_gap: bool = False
 
     def __post_init__(self) -> None:
         check_direction(self.direction)
@@ -334,7 +334,8 @@ class GIBO(Optimizer):
         narrow_on_gap: with hyperparameters="simulator", shrink the fitted lengthscales and δ
             (never grow them back) once the gap variance fitted from the robot's real − sim
             pairs exceeds σ_f²: by √(σ_f²/gap), so that a step's predicted change of f counts
-            the robot's own variation (default True; docs/deviations.md F9).
+            the robot's own variation (default False; the pendulum's `simulator` and
+            `paper-simulator` configurations turn it on; docs/deviations.md F9).
         hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to pick the starts.
