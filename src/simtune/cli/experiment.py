@@ -93,7 +93,9 @@ def add_fancy_arguments(parser: argparse.ArgumentParser) -> None:
         default="fixed",
         help="fixed: the paper's hand-tuned values (default); simulator: fit them on simulator "
         "rollouts before the first real episode (GIBO, HCI-GIBO and S-HCI-GIBO only; their "
-        "trials are labelled METHOD+simulator, and --methods defaults to those three)",
+        "trials are labelled METHOD+simulator, and --methods defaults to those three); "
+        "simulator-narrow: the same, narrowing the lengthscales and delta once the real - sim "
+        "pairs show a gap larger than the fitted signal variance (narrow_on_gap)",
     )
     parser.add_argument("--no-storage", action="store_true", help="no SQLite study store")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -110,7 +112,7 @@ def run_fancy(args: argparse.Namespace) -> int:
         run_job,
     )
 
-    if args.hyperparameters == "simulator" and args.methods == list(METHODS):
+    if args.hyperparameters != "fixed" and args.methods == list(METHODS):
         args.methods = list(FITTED_METHODS)  # the default: every method that can fit
     try:
         check_hyperparameters(args.hyperparameters, args.methods)

@@ -44,10 +44,12 @@ HYPERPARAMETERS: dict[str, Any] = {
     "noise": 0.01,  # the real system's noise variance (σ = 0.1)
 }
 
-HYPERPARAMETER_SOURCES = ("fixed", "simulator")
+HYPERPARAMETER_SOURCES = ("fixed", "simulator", "simulator-narrow")
 """Where the GIBO family's hyperparameters come from: "fixed" (the paper's hand-tuned values
-above) or "simulator" (fitted on simulator rollouts around θ₀ before the first real episode,
-`hyperparameters="simulator"`; docs/hyperparameters.md)."""
+above), "simulator" (fitted on simulator rollouts around θ₀ before the first real episode,
+`hyperparameters="simulator"`; docs/hyperparameters.md) or "simulator-narrow" (the same with
+`narrow_on_gap=True`: the lengthscales and δ shrink once the real − sim pairs show a gap
+larger than σ_f²; docs/deviations.md F9)."""
 FITTED_METHODS = ("gibo", "hci-gibo", "s-hci-gibo")
 """The methods that can fit their hyperparameters from the simulator."""
 FITTED_KEYS = ("lengthscale", "outputscale", "noise", "delta", "beta")
@@ -94,7 +96,7 @@ def check_hyperparameters(hyperparameters: str, methods: Sequence[str]) -> None:
             f"unknown hyperparameters {hyperparameters!r}; choose from {HYPERPARAMETER_SOURCES}"
         )
     cannot = [m for m in methods if m not in FITTED_METHODS]
-    if hyperparameters == "simulator" and cannot:
+    if hyperparameters != "fixed" and cannot:
         raise ValueError(
             f"hyperparameters='simulator' fits the GIBO family only {FITTED_METHODS}; "
             f"{cannot} keep the paper's values (run them without it)"
@@ -124,12 +126,14 @@ def method_config(job: Job, task: Any) -> dict[str, Any]:
             gap_on="real",
             max_sim_queries_per_step=MAX_SIM_QUERIES_PER_STEP,
         )
-    if job.hyperparameters == "simulator":
+    if job.hyperparameters != "fixed":
         # Nothing hand-tuned but α and η (as in every configuration): the prior, δ, β and the
         # gap prior come from the simulator fit, the robot noise from the robot's own data.
         for key in (*FITTED_KEYS, "sim_lengthscale", "sim_outputscale"):
             config.pop(key, None)
         config["hyperparameters"] = "simulator"
+        if job.hyperparameters == "simulator-narrow":
+            config["narrow_on_gap"] = True
     return config
 
 
