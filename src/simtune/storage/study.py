@@ -11,9 +11,14 @@
 Every mutating operation is one `BEGIN IMMEDIATE` transaction that first catches up on the
 events other processes appended, then validates (`Optimizer.check_tell`/`check_fail`), then
 writes and commits; only then is the event applied to the in-memory optimizer, through the same
-function replay uses (:func:`simtune.storage.replay.apply_event`). A rejected or failed write
-therefore leaves both the file and the object unchanged, and a loaded study is in exactly the
-state of the object that wrote it.
+function replay uses (:func:`simtune.storage.replay.apply_event`). A tell is the exception in
+order, not in outcome: it catches up and validates first, then applies the value to the
+optimizer *before* taking the lock (an update can take tens of seconds, and every other study
+in the file would wait), so that a value the optimizer rejects is never written; the short
+transaction then checks that nobody wrote to the study meanwhile (otherwise it starts again from
+the file) and writes the event with its snapshot. A rejected or failed write therefore leaves
+both the file and the object unchanged, and a loaded study is in exactly the state of the object
+that wrote it.
 """
 
 from __future__ import annotations
