@@ -168,6 +168,10 @@ def test_bad_settings_are_rejected_with_clear_errors() -> None:
         HCIGIBO(X0, hyperparameters="simulator")
     with pytest.raises(ValueError, match="need hyperparameters='simulator'"):
         HCIGIBO(X0, lengthscale=0.2, prior_design=5)
+    with pytest.raises(ValueError, match="narrow_on_gap need hyperparameters='simulator'"):
+        HCIGIBO(X0, lengthscale=0.2, narrow_on_gap=True)
+    with pytest.raises(TypeError, match="narrow_on_gap must be True or False, got 'yes'"):
+        HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", narrow_on_gap="yes")
     with pytest.raises(ValueError, match="at least 2"):
         HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=1)
     with pytest.raises(ValueError, match="hyperpriors apply"):

@@ -173,8 +173,12 @@ class GIBOConfig(OptimizerConfig):
                 f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
                 "fit it from the simulator)"
             )
-        elif self.prior_design is not None or self.prior_radius is not None:
-            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
+        elif self.prior_design is not None or self.prior_radius is not None or self.narrow_on_gap:
+            raise ValueError(
+                "prior_design, prior_radius and narrow_on_gap need hyperparameters='simulator'"
+            )
+        if not isinstance(self.narrow_on_gap, bool):
+            raise TypeError(f"narrow_on_gap must be True or False, got {self.narrow_on_gap!r}")
         if self.mean is not None and not self.mean_from_first:
             if not math.isfinite(float(self.mean)):
                 raise ValueError(f"mean must be finite, got {self.mean!r}")
