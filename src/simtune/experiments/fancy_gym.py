@@ -98,7 +98,7 @@ def check_hyperparameters(hyperparameters: str, methods: Sequence[str]) -> None:
     cannot = [m for m in methods if m not in FITTED_METHODS]
     if hyperparameters != "fixed" and cannot:
         raise ValueError(
-            f"hyperparameters='simulator' fits the GIBO family only {FITTED_METHODS}; "
+            f"hyperparameters={hyperparameters!r} fits the GIBO family only {FITTED_METHODS}; "
             f"{cannot} keep the paper's values (run them without it)"
         )
 

@@ -126,7 +126,7 @@ class PendulumConfig:
                 "eta": self.eta,
                 "convention": convention,
                 "seed": seed,
-                **({"narrow_on_gap": True} if self.narrow_on_gap else {}),
+                "narrow_on_gap": self.narrow_on_gap,
             }
         kwargs: dict[str, Any] = {
             "lengthscale": self.lengthscale,
