@@ -126,6 +126,11 @@ def test_the_configurations_without_hand_tuning_narrow_on_the_robots_gap() -> No
         assert kwargs.get("narrow_on_gap", False) is fitted, name
         built = config.optimizer_config("hci-real", "corrected", seed=0)
         assert built.narrow_on_gap is fitted, name
+        # The robot-noise floor: HCI-GIBO's settings of the paper box only.
+        assert kwargs.get("robot_noise_floor", False) is False, name
+        for setting in ("hci-real", "hci-sim"):
+            built = config.optimizer_config(setting, "corrected", seed=0)
+            assert built.robot_noise_floor is (name == "paper-simulator"), (name, setting)
 
 
 def test_the_trajectory_plot_reads_a_record_with_the_earlier_dmp_name(

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import simtune
-from simtune.models.prior import PriorWarning, fit_prior, space_filling_design
+from simtune.models.prior import PriorWarning, fit_gap, fit_prior, space_filling_design
 from simtune.optimizers import GIBO, HCIGIBO, SHCIGIBO
 
 D = 3
@@ -111,6 +111,29 @@ def test_a_run_repeats_exactly_and_estimates_the_robot_noise_from_pairs(cls) -> 
     assert float(first.model.noise[0]) == pytest.approx(first.noise)
 
 
+@pytest.mark.parametrize("cls", [HCIGIBO, SHCIGIBO])
+def test_the_robot_noise_floor_keeps_the_refined_noise_at_its_initial_value(cls) -> None:
+    def run(noise_std: float, floor: bool):
+        optimizer = cls(
+            X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, robot_noise_floor=floor
+        )
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", PriorWarning)
+            simtune.optimize(optimizer, make_real(noise_std), sim=sim, budget=12)
+        return optimizer
+
+    # A noiseless robot: the pairs' estimate falls far below the initial noise; the floor
+    # keeps the model's robot noise at the initial value, the estimate itself is unchanged.
+    free, floored = run(0.0, False), run(0.0, True)
+    initial = floored.prior.robot_noise
+    assert free.gap_estimate.robot_noise < 0.1 * initial and free.noise < 0.1 * initial
+    assert floored.gap_estimate.robot_noise < 0.1 * initial
+    assert floored.noise == initial and float(floored.model.noise[0]) == initial
+    # A robot much noisier than the floor: once the pairs show it, the estimate is used as is.
+    noisy = run(1.0, True)
+    assert noisy.noise == noisy.gap_estimate.robot_noise > 10 * initial
+
+
 def test_s_hci_gibo_defaults_the_gap_and_beta_from_the_fitted_prior() -> None:
     optimizer = SHCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=15)
     simtune.optimize(optimizer, make_real(0.0), sim=sim, budget=1)
@@ -168,10 +191,11 @@ def test_bad_settings_are_rejected_with_clear_errors() -> None:
         HCIGIBO(X0, hyperparameters="simulator")
     with pytest.raises(ValueError, match="need hyperparameters='simulator'"):
         HCIGIBO(X0, lengthscale=0.2, prior_design=5)
-    with pytest.raises(ValueError, match="narrow_on_gap need hyperparameters='simulator'"):
-        HCIGIBO(X0, lengthscale=0.2, narrow_on_gap=True)
-    with pytest.raises(TypeError, match="narrow_on_gap must be True or False, got 'yes'"):
-        HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", narrow_on_gap="yes")
+    for name in ("narrow_on_gap", "robot_noise_floor"):
+        with pytest.raises(ValueError, match="robot_noise_floor need hyperparameters='simulator'"):
+            HCIGIBO(X0, lengthscale=0.2, **{name: True})
+        with pytest.raises(TypeError, match=f"{name} must be True or False, got 'yes'"):
+            HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", **{name: "yes"})
     with pytest.raises(ValueError, match="at least 2"):
         HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=1)
     with pytest.raises(ValueError, match="hyperpriors apply"):
@@ -194,15 +218,14 @@ def _run_narrowing(cls, real, budget=20, **keywords):
     keywords = {"narrow_on_gap": True, **keywords}
     optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, **keywords)
     estimates: list[float] = []
-    refine = optimizer._refine
+    fit = optimizer._fit_gap
 
-    def recording() -> None:  # the gap variance of every refinement, as fitted
-        before = optimizer.gap_estimate
-        refine()
-        if optimizer.gap_estimate is not before:
-            estimates.append(optimizer.gap_estimate.outputscale)
+    def recording(*args, **kwargs):  # the gap variance of every fit (early ones too)
+        estimate = fit(*args, **kwargs)
+        estimates.append(estimate.outputscale)
+        return estimate
 
-    optimizer._refine = recording
+    optimizer._fit_gap = recording
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", PriorWarning)
         simtune.optimize(optimizer, real, sim=sim, budget=budget)
@@ -229,6 +252,39 @@ def test_a_robot_that_varies_more_than_the_simulator_narrows_the_search(cls) -> 
         assert np.allclose(gap.lengthscale.numpy(), prior.search_lengthscale * expected)
         trace = prior.outputscale * np.sum((prior.search_lengthscale * expected) ** -2.0)
         assert optimizer.beta == pytest.approx(1e-3 * trace, rel=1e-10)
+
+
+def test_the_narrowing_decides_from_the_first_pair_and_leaves_the_noise_for_three() -> None:
+    optimizer = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, narrow_on_gap=True)
+    real = make_rough_real()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PriorWarning)
+        while optimizer.trust_scale == 1.0 and len(optimizer._pairs) < 3:
+            query = optimizer.ask()
+            optimizer.tell(query, real(query.theta) if query.source == "real" else sim(query.theta))
+    pairs = optimizer._pairs
+    assert optimizer.trust_scale < 1.0 and 1 <= len(pairs) < 3, (optimizer.trust_scale, pairs)
+    # The decision of the first pair(s) is √(σ_f²/gap) of the gap fitted on exactly them...
+    prior = optimizer.prior
+    gap = fit_gap(
+        np.stack([p[0] for p in pairs]),
+        np.array([p[1] - p[2] for p in pairs]),
+        prior.search_lengthscale,
+        outputscale=prior.gap_outputscale,
+        noise=prior.robot_noise,
+        sim_noise=prior.sim_noise,
+    ).outputscale
+    assert optimizer.trust_scale == pytest.approx(np.sqrt(optimizer.prior.outputscale / gap))
+    # ... and the robot noise and the gap estimate still wait for three pairs.
+    assert optimizer.gap_estimate is None and optimizer.noise == optimizer._initial_noise
+    # Without the rule the same pairs change nothing.
+    off = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
+    while len(off._pairs) < len(pairs) or off._update <= optimizer._update:
+        query = off.ask()
+        off.tell(query, real(query.theta) if query.source == "real" else sim(query.theta))
+        if len(off._pairs) >= 3:
+            break
+    assert off.trust_scale == 1.0
 
 
 def test_narrowing_is_off_by_default_and_leaves_given_values_alone() -> None:

@@ -71,6 +71,9 @@ class PendulumConfig:
     #: hyperparameters="simulator": narrow the fitted lengthscales and δ once the robot's
     #: real − sim pairs show a gap larger than σ_f² (the optimizers' `narrow_on_gap`).
     narrow_on_gap: bool = False
+    #: hyperparameters="simulator": HCI-GIBO's settings keep the robot noise re-estimated from
+    #: the pairs at or above its initial value (the optimizers' `robot_noise_floor`).
+    hci_noise_floor: bool = False
 
     def __post_init__(self) -> None:
         """Store the DMP form under its canonical name (an earlier name such as "reference" is
@@ -127,6 +130,9 @@ class PendulumConfig:
                 "convention": convention,
                 "seed": seed,
                 "narrow_on_gap": self.narrow_on_gap,
+                # Measured on the paper box only for HCI-GIBO, whose model holds the robot's
+                # data alone (docs/hyperparameters.md, step 7).
+                "robot_noise_floor": self.hci_noise_floor and setting_method(setting) == "hci-gibo",
             }
         kwargs: dict[str, Any] = {
             "lengthscale": self.lengthscale,
@@ -156,11 +162,13 @@ class PendulumConfig:
 _FITTED_FIELDS = ("lengthscale", "outputscale", "noise", "sim_lengthscale", "sim_outputscale")
 
 
-def _from_simulator(name: str, dmp: str) -> PendulumConfig:
+def _from_simulator(name: str, dmp: str, **switches: bool) -> PendulumConfig:
     """A configuration with nothing hand-tuned: every kernel value is fitted from the simulator
     (NaN marks the fields the fit replaces)."""
     unset = dict.fromkeys(_FITTED_FIELDS, math.nan)
-    return PendulumConfig(name, **unset, dmp=dmp, hyperparameters="simulator", narrow_on_gap=True)
+    return PendulumConfig(
+        name, **unset, dmp=dmp, hyperparameters="simulator", narrow_on_gap=True, **switches
+    )
 
 
 _TUNED = PendulumConfig(
@@ -200,8 +208,9 @@ CONFIGS = {
     # pairs show a gap larger than σ_f² (it never is here). The published DMP, as `tuned`.
     "simulator": _from_simulator("simulator", dmp="published"),
     # The same with the paper's DMP (normalized, h = 1) and its ±5 box, as `paper`: here the
-    # robot falls where the simulator does not, and the narrowing keeps it up.
-    "paper-simulator": _from_simulator("paper-simulator", dmp="normalized"),
+    # robot falls where the simulator does not, and the narrowing keeps it up; HCI-GIBO's robot
+    # noise is kept at its initial value or above.
+    "paper-simulator": _from_simulator("paper-simulator", dmp="normalized", hci_noise_floor=True),
 }
 DEFAULT_CONFIG = "tuned"
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
@@ -147,6 +147,7 @@ class GIBOConfig(OptimizerConfig):
     prior_design: int | None = None
     prior_radius: Any = None
     narrow_on_gap: bool = False
+    robot_noise_floor: bool = False
 
     def __post_init__(self) -> None:
         check_direction(self.direction)
@@ -173,12 +174,19 @@ class GIBOConfig(OptimizerConfig):
                 f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
                 "fit it from the simulator)"
             )
-        elif self.prior_design is not None or self.prior_radius is not None or self.narrow_on_gap:
+        elif (
+            self.prior_design is not None
+            or self.prior_radius is not None
+            or self.narrow_on_gap
+            or self.robot_noise_floor
+        ):
             raise ValueError(
-                "prior_design, prior_radius and narrow_on_gap need hyperparameters='simulator'"
+                "prior_design, prior_radius, narrow_on_gap and robot_noise_floor need "
+                "hyperparameters='simulator'"
             )
-        if not isinstance(self.narrow_on_gap, bool):
-            raise TypeError(f"narrow_on_gap must be True or False, got {self.narrow_on_gap!r}")
+        for name in ("narrow_on_gap", "robot_noise_floor"):
+            if not isinstance(getattr(self, name), bool):
+                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
         if self.mean is not None and not self.mean_from_first:
             if not math.isfinite(float(self.mean)):
                 raise ValueError(f"mean must be finite, got {self.mean!r}")
@@ -339,7 +347,13 @@ class GIBO(Optimizer):
             (never grow them back) once the gap variance fitted from the robot's real − sim
             pairs exceeds σ_f²: by √(σ_f²/gap), so that a step's predicted change of f counts
             the robot's own variation (default False; the pendulum's `simulator` and
-            `paper-simulator` configurations turn it on; docs/deviations.md F9).
+            `paper-simulator` configurations turn it on; docs/deviations.md F9). The first
+            one or two pairs already decide it; the noise refinement waits for three.
+        robot_noise_floor: with hyperparameters="simulator", keep the robot noise that the
+            pairs re-estimate at or above its initial value max(σ_n² of the simulator,
+            1e-3·σ_f²), so that a noiseless-looking robot is not interpolated exactly (default
+            False; HCI-GIBO's settings of the pendulum's no-hand-tuning configurations turn it
+            on; docs/deviations.md F10).
         hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to pick the starts.
@@ -709,32 +723,34 @@ class GIBO(Optimizer):
         self._pairs.append((np.array(observation.theta), observation.value, sim.value))
 
     def _refine(self) -> None:
-        """Re-estimate the robot noise (and gap variance) from real − sim pairs."""
-        if self.hyperparameters != "simulator" or len(self._pairs) < 3:
+        """Re-estimate the robot noise (and gap variance) from real − sim pairs.
+
+        With `narrow_on_gap`, the first one or two pairs already decide the narrowing (their
+        gap estimate changes nothing else); the noise and the gap variance wait for 3 pairs.
+        """
+        if self.hyperparameters != "simulator" or len(self._pairs) == self._refined_pairs:
             return
-        if len(self._pairs) == self._refined_pairs:
-            return
-        from simtune.models.prior import fit_gap, repeat_variance
+        from simtune.models.prior import repeat_variance
 
         self._refined_pairs = len(self._pairs)
-        recent = self._pairs[-10 * self.dim :]
-        X = np.stack([p[0] for p in recent])
-        differences = np.array([p[1] - p[2] for p in recent])
+        if len(self._pairs) < 3:
+            # On the pendulum's paper box the first robot query already lands where the robot
+            # falls and the simulator does not; waiting for 3 pairs let HCI-GIBO walk several
+            # free updates into that region (docs/hyperparameters.md, step 6).
+            if self.settings.narrow_on_gap:
+                early = self._fit_gap(self._pairs, repeats=None)
+                self._narrow_on_gap(early.outputscale, early.pairs)
+            return
         reals = [(p[0], p[1]) for p in self._pairs]
         repeats = repeat_variance([t for t, _ in reals], [v for _, v in reals])
-        gap_kernel = self._gap_kernel()
-        estimate = fit_gap(
-            X,
-            differences,
-            gap_kernel.lengthscale.numpy() if gap_kernel is not None else self.lengthscale,
-            # Priors centred on the initial values (the same prior at every refit).
-            outputscale=self._initial_gap,
-            noise=self._initial_noise,
-            sim_noise=self.prior.sim_noise if self.prior is not None else 0.0,
-            repeats=repeats,
-        )
+        estimate = self._fit_gap(self._pairs[-10 * self.dim :], repeats=repeats)
         self.gap_estimate = estimate
-        noise = float(self.model.noise[REAL]) if "noise" in self._given else estimate.robot_noise
+        if "noise" in self._given:
+            noise = float(self.model.noise[REAL])
+        elif self.settings.robot_noise_floor:
+            noise = max(estimate.robot_noise, self._initial_noise)
+        else:
+            noise = estimate.robot_noise
         ratio = estimate.robot_noise / self._initial_noise
         if (
             not self._noise_warned
@@ -756,6 +772,22 @@ class GIBO(Optimizer):
         self._apply_refinement(noise, estimate.outputscale)
         if self.settings.narrow_on_gap:
             self._narrow_on_gap(estimate.outputscale, estimate.pairs)
+
+    def _fit_gap(self, pairs: Sequence[tuple[np.ndarray, float, float]], repeats: Any) -> Any:
+        """`fit_gap` on (θ, real, sim) pairs, with the optimizer's gap lengthscales and the
+        priors centred on the initial values (the same prior at every refit)."""
+        from simtune.models.prior import fit_gap
+
+        gap_kernel = self._gap_kernel()
+        return fit_gap(
+            np.stack([p[0] for p in pairs]),
+            np.array([p[1] - p[2] for p in pairs]),
+            gap_kernel.lengthscale.numpy() if gap_kernel is not None else self.lengthscale,
+            outputscale=self._initial_gap,
+            noise=self._initial_noise,
+            sim_noise=self.prior.sim_noise if self.prior is not None else 0.0,
+            repeats=repeats,
+        )
 
     def _narrow_on_gap(self, gap_outputscale: float, pairs: int) -> None:
         """Shrink the lengthscales and δ when the robot varies more than the simulator.
