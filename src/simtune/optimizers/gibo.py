@@ -352,8 +352,8 @@ class GIBO(Optimizer):
         robot_noise_floor: with hyperparameters="simulator", keep the robot noise that the
             pairs re-estimate at or above its initial value max(σ_n² of the simulator,
             1e-3·σ_f²), so that a noiseless-looking robot is not interpolated exactly (default
-            False; HCI-GIBO's settings of the pendulum's no-hand-tuning configurations turn it
-            on; docs/deviations.md F10).
+            False; HCI-GIBO's settings of the pendulum's `paper-simulator` configuration turn
+            it on; docs/deviations.md F10).
         hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to pick the starts.
