@@ -277,14 +277,6 @@ def test_the_narrowing_decides_from_the_first_pair_and_leaves_the_noise_for_thre
     assert optimizer.trust_scale == pytest.approx(np.sqrt(optimizer.prior.outputscale / gap))
     # ... and the robot noise and the gap estimate still wait for three pairs.
     assert optimizer.gap_estimate is None and optimizer.noise == optimizer._initial_noise
-    # Without the rule the same pairs change nothing.
-    off = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
-    while len(off._pairs) < len(pairs) or off._update <= optimizer._update:
-        query = off.ask()
-        off.tell(query, real(query.theta) if query.source == "real" else sim(query.theta))
-        if len(off._pairs) >= 3:
-            break
-    assert off.trust_scale == 1.0
 
 
 def test_narrowing_is_off_by_default_and_leaves_given_values_alone() -> None:
