@@ -1,4 +1,9 @@
-"""Tune ARS's step size α and exploration noise ν per dimension on held-out objectives.
+"""Tune ARS's step size α and exploration noise ν per dimension on a wide grid (ARS only).
+
+The benchmark's settings come from the equal-effort protocol of benchmarks/tune_methods.py,
+which gives every method the same four settings. This script is the wider search for ARS
+alone (25 settings, the first tuning of issue 13), kept to measure what more tuning effort
+would give ARS (docs/synthetic.md, "Equal tuning effort").
 
 The within-model benchmark runs objectives 0..9 of objective seed 0 (the quick profile). This
 script tunes on objectives of objective seed 1 instead (the same generator, other draws), so
@@ -8,9 +13,8 @@ of the grid runs on `--functions` held-out objectives for `--budget` real evalua
     ν = factor · l(d)    (l(d) = the generator's lengthscale scale, `mean_lengthscale(d)`)
     score = mean over objectives of (SA@50 + SA@100 + SA@200) / 3
 
-and the best-scoring pair per dimension is printed as `ARS_TUNED` for
-`simtune.experiments.synthetic` (ties: the smaller α, then the smaller factor). The tuning
-effort is printed too (configurations x objectives x evaluations per dimension).
+and the best-scoring pair per dimension is printed (ties: the smaller α, then the smaller
+factor), with the tuning effort (configurations x objectives x evaluations per dimension).
 
 Usage (in-process; ARS takes about 0.05 s per run):
 
@@ -53,7 +57,7 @@ def main() -> None:
     parser.add_argument("--functions", type=int, default=10)
     parser.add_argument("--budget", type=int, default=200)
     args = parser.parse_args()
-    at = [k for k in AT if k <= args.budget]
+    at = [k for k in AT if k <= args.budget] or [args.budget]  # a budget below 50: its end
     rows, chosen = [], {}
     start = time.perf_counter()
     for dim in args.dims:
@@ -96,7 +100,7 @@ def main() -> None:
         f"{args.functions} held-out objectives (objective seed {HELD_OUT_SEED}) x "
         f"{args.budget} evaluations = {runs} runs; {seconds:.1f} s in all"
     )
-    print("ARS_TUNED = {")
+    print("best (ν / l(d), α) per dimension = {")
     for dim, (factor, step) in chosen.items():
         print(f"    {dim}: ({factor}, {step}),")
     print("}")

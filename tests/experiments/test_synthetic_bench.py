@@ -8,7 +8,7 @@ import signal
 import subprocess
 import sys
 import time
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 
 import numpy as np
@@ -257,7 +257,8 @@ def test_a_job_stores_the_canonical_generator_and_accepts_the_earlier_names() ->
     assert "mode" not in asdict(old) and asdict(old) == asdict(new)
     with pytest.warns(DeprecationWarning, match="mode= is deprecated"):
         planned = plan(["ars"], [4], 1, [0], 4, mode="corrected")
-    assert planned == plan(["ars"], [4], 1, [0], 4, generator="exact") == [new]
+    assert planned == plan(["ars"], [4], 1, [0], 4, generator="exact")
+    assert [replace(job, scale=1.0) for job in planned] == [new]  # plan sets the tuned scale
     assert plan(["ars"], [4], 1, [0], 4)[0].generator == "published"
     with pytest.raises(ValueError, match=r"generator must be one of \('published', 'exact'\)"):
         Job("ars", None, dim=4, index=0, seed=0, budget=4, generator="smooth")
@@ -266,6 +267,7 @@ def test_a_job_stores_the_canonical_generator_and_accepts_the_earlier_names() ->
     assert canonical_job({"method": "ars", "mode": "reference"}) == {
         "method": "ars",
         "generator": "published",
+        "scale": 1.0,  # written before the tuning: the published sizes
     }
 
 
@@ -574,15 +576,107 @@ def test_every_method_is_told_the_objectives_own_scale_with_the_exact_generator(
             assert config.sim_outputscale == expected_gap
 
 
-def test_ars_runs_with_its_tuned_setting_of_the_nearest_tuned_dimension() -> None:
-    from simtune.experiments.synthetic import ARS_TUNED, ars_setting, method_config
+TUNABLE = ("ars", "gibo", "hci-gibo", "s-hci-gibo", "crbo", "turbo", "mpd", "minucb", "la-minucb")
+
+
+def test_every_tunable_method_has_a_tuned_scale_at_the_tuned_dimensions() -> None:
+    from simtune.experiments.synthetic import TUNED, TUNING_SCALES, tuned_scale
+
+    assert set(TUNED) == set(TUNABLE)
+    for method, per_dim in TUNED.items():
+        assert set(per_dim) == {8, 20, 52}
+        assert set(per_dim.values()) <= set(TUNING_SCALES)
+        # The nearest tuned dimension in log distance (12 is nearer 8 than 20; 32 nearer 20).
+        for d, nearest in ((2, 8), (4, 8), (12, 8), (13, 20), (32, 20), (33, 52), (100, 52)):
+            assert tuned_scale(method, d) == per_dim[nearest], (method, d)
+    assert tuned_scale("ei-bo", 20) == tuned_scale("les", 52) == 1.0
+
+
+@pytest.mark.parametrize("method", (*TUNABLE, "ei-bo", "les"))
+def test_scale_one_is_the_published_configuration(method: str) -> None:
+    """The "published" variant runs what the benchmark ran before tuning: the config classes'
+    own defaults (an independent record of the published values) where they have them."""
+    from simtune.experiments.synthetic import method_config
+    from simtune.optimizers import METHODS
     from simtune.tasks.synthetic import make_objective, mean_lengthscale
 
-    for d in ARS_TUNED:
-        assert ars_setting(d) == ARS_TUNED[d]
-    assert ars_setting(2) == ARS_TUNED[4] and ars_setting(100) == ARS_TUNED[52]
-    assert ars_setting(9) == ARS_TUNED[8] and ars_setting(11) == ARS_TUNED[12]  # log distance
-    job = Job("ars", None, dim=8, index=0, seed=3, budget=4)
-    config = method_config(job, make_objective(8, 0, 0, two_source=True))
-    factor, step = ARS_TUNED[8]
-    assert config.nu == pytest.approx(factor * mean_lengthscale(8)) and config.step_size == step
+    convention = "corrected" if method in ("gibo", "hci-gibo", "s-hci-gibo") else None
+    objective = make_objective(20, 0, 0, two_source=True)
+    job = Job(method, convention, dim=20, index=0, seed=0, budget=4, variant="published")
+    config = method_config(job, objective)
+    defaults = METHODS[method].Config.__dataclass_fields__
+    if method == "ars":
+        assert config.nu == pytest.approx(0.2 * mean_lengthscale(20))
+        assert config.step_size == 0.02
+    elif method in ("gibo", "hci-gibo", "s-hci-gibo", "minucb", "la-minucb"):
+        assert (config.eta, config.delta) == (defaults["eta"].default, 0.2)
+    elif method == "mpd":
+        assert (config.delta, config.walk_step) == (0.2, defaults["walk_step"].default)
+    elif method == "turbo":
+        assert config.length_init == defaults["length_init"].default
+        assert config.length_max == defaults["length_max"].default
+    elif method == "crbo":
+        assert config.gamma == defaults["gamma"].default
+    # EI-BO and LES have nothing the scale moves: tuned and published configs are equal.
+    tuned = method_config(Job(method, convention, dim=20, index=0, seed=0, budget=4), objective)
+    if method in ("ei-bo", "les"):
+        for name in defaults:
+            mine, theirs = getattr(tuned, name), getattr(config, name)
+            if isinstance(mine, tuple):  # the bounds
+                assert all(np.array_equal(a, b) for a, b in zip(mine, theirs, strict=True))
+            else:
+                assert np.array_equal(mine, theirs), name
+
+
+@pytest.mark.parametrize("method", TUNABLE)
+def test_a_benchmark_job_runs_the_tuned_scale_and_the_reference_convention_does_not(
+    method: str,
+) -> None:
+    from simtune.experiments.synthetic import TUNED, method_config, tuned_keywords
+    from simtune.tasks.synthetic import make_objective
+
+    objective = make_objective(52, 0, 0, two_source=True)
+    family = method in ("gibo", "hci-gibo", "s-hci-gibo")
+    jobs = {job.convention: job for job in plan([method], [52], 1, [0], 4)}
+    job = jobs["corrected" if family else None]
+    assert job.scale == TUNED[method][52]
+    config = method_config(job, objective)
+    for key, value in tuned_keywords(method, 52, TUNED[method][52]).items():
+        assert getattr(config, key) == pytest.approx(value), key
+    if family:
+        assert jobs["reference"].scale == 1.0
+        reference = method_config(jobs["reference"], objective)
+        assert (reference.eta, reference.delta) == (0.25, 0.2)
+
+
+def test_tuned_keywords_scale_the_published_sizes_and_reject_other_scales() -> None:
+    from simtune.experiments.synthetic import CRBO_GAMMAS, TUNING_SCALES, tuned_keywords
+    from simtune.tasks.synthetic import mean_lengthscale
+
+    for scale in TUNING_SCALES:
+        ars = tuned_keywords("ars", 8, scale)
+        assert ars["step_size"] == pytest.approx(0.02 * scale)
+        assert ars["nu"] == pytest.approx(0.2 * scale * mean_lengthscale(8))
+        assert tuned_keywords("gibo", 8, scale) == {"eta": 0.25 * scale, "delta": 0.2 * scale}
+        assert tuned_keywords("turbo", 8, scale)["length_init"] == 0.8 * scale
+        assert tuned_keywords("turbo", 8, scale)["length_max"] >= 0.8 * scale
+        assert tuned_keywords("crbo", 8, scale) == {"gamma": CRBO_GAMMAS[scale]}
+    assert sorted(CRBO_GAMMAS.values()) == [CRBO_GAMMAS[s] for s in sorted(TUNING_SCALES)]
+    with pytest.raises(ValueError, match="scale must be one of"):
+        tuned_keywords("gibo", 8, 3.0)
+    with pytest.raises(ValueError, match="unknown method"):
+        tuned_keywords("nelder-mead", 8, 1.0)
+
+
+def test_the_published_variant_reaches_every_method_but_the_reference_convention() -> None:
+    jobs = plan(["gibo", "hci-gibo", "ars", "ei-bo"], [4], 1, [0], 5, variant="published+stay")
+    labels = sorted(job.label for job in jobs)
+    assert labels == [
+        "ars{published}",
+        "ei-bo{published}",
+        "gibo[corrected]{published}",
+        "gibo[reference]",
+        "hci-gibo[corrected]{published+stay}",
+        "hci-gibo[reference]",
+    ]
+    assert [j.label for j in plan(["ars"], [4], 1, [0], 5, variant="stay")] == ["ars"]

@@ -71,7 +71,9 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         "--variant",
         default="",
         help="configuration variant of corrected HCI-GIBO/S-HCI-GIBO, names joined by '+' "
-        "(exact lipschitz heuristic no-halving stay step incumbent no-incumbent)",
+        "(exact lipschitz heuristic no-halving stay step incumbent no-incumbent simulator); "
+        "'published' runs every method with its published step and region sizes instead of "
+        "the equal-effort tuned ones",
     )
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     parser.add_argument(

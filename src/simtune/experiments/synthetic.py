@@ -10,7 +10,9 @@ before the generator's rename have a job field "mode" ("reference"/"corrected") 
 "generator" ("published"/"exact"); :func:`canonical_job` reads both, and the readers below use it.
 
 Method configurations (the published ones, docs/deviations.md S7), with the true generating
-hyperparameters:
+hyperparameters, and the step and region sizes scaled per method and dimension by the
+equal-effort tuning (:data:`TUNED`, :func:`tuned_keywords`; scale 1 = the values below) except
+in the reference convention and the "published" variant:
     GIBO / HCI-GIBO   η 0.25, δ 0.2, window 5·d, α 0.95; reference: no bounds (f is defined on
                       ℝ^d); corrected: bounds [0, 1]^d and (HCI-GIBO, S-HCI-GIBO) the
                       calibrated commitment's defaults: exact rule, step control, no θ*
@@ -20,10 +22,8 @@ hyperparameters:
                       with θ* unclipped, all data kept, SimToReal β/d with β = 1; corrected:
                       bounds [0, 1]^d, local box, window 5·d
                       per source, marginal gain ≥ β with β = 1/d (the same numerical threshold)
-    ARS               ν and step α per d from :data:`ARS_TUNED` (tuned on held-out objectives
-                      by benchmarks/tune_ars.py; before: ν = 0.2·l(d), α = 0.02 at every d),
-                      1 + ⌊d/8⌋ directions
-    EI-BO, CRBO (γ 0.6), TuRBO-1, LES   on [0, 1]^d
+    ARS               ν = 0.2·l(d), step α = 0.02, 1 + ⌊d/8⌋ directions
+    EI-BO, CRBO (γ 0.6), TuRBO-1 (initial length 0.8), LES   on [0, 1]^d
     MPD, MinUCB, LA-MinUCB   GIBO's loop (δ 0.2, window 5·d, d queries, θ* evaluated every
                       update) on [0, 1]^d with each paper's defaults (MPD: threshold 0.65, walk
                       step 0.01; MinUCB/LA-MinUCB: β 1)
@@ -41,24 +41,68 @@ import numpy as np
 from simtune.hci import CONVENTIONS
 from simtune.optimizers.base import OptimizerConfig
 
-#: ARS's (ν / l(d), step size α) per dimension, chosen by `python benchmarks/tune_ars.py`:
-#: the best mean of SA@50, SA@100 and SA@200 over a 5 x 5 grid (ν / l(d) in 0.1-1.6, α in
-#: 0.01-0.2) on 10 objectives of objective seed 1, which the benchmark (seed 0) never runs.
-#: Other dimensions take the nearest tuned one (docs/synthetic.md, "What each method is told").
-ARS_TUNED: dict[int, tuple[float, float]] = {
-    4: (0.8, 0.02),
-    8: (0.4, 0.05),
-    12: (0.8, 0.05),
-    20: (0.4, 0.05),
-    32: (0.4, 0.05),
-    52: (0.4, 0.1),
+#: The tuning scale of each method per dimension, chosen by `python benchmarks/tune_methods.py`
+#: with the same effort for every method (the equal-effort protocol: 4 settings x 3 held-out
+#: objectives of objective seed 1, which the benchmark (seed 0) never runs, x 200 evaluations
+#: at d = 8, 20, 52; docs/synthetic.md, "Equal tuning effort"). Other dimensions take the
+#: nearest tuned one; a method not listed runs its published settings (scale 1).
+TUNED: dict[str, dict[int, float]] = {
+    "ars": {8: 4.0, 20: 2.0, 52: 2.0},
+    "gibo": {8: 2.0, 20: 2.0, 52: 4.0},
+    "hci-gibo": {8: 0.5, 20: 1.0, 52: 1.0},
+    "s-hci-gibo": {8: 1.0, 20: 1.0, 52: 0.5},
+    "crbo": {8: 2.0, 20: 4.0, 52: 0.5},
+    "turbo": {8: 4.0, 20: 0.5, 52: 0.5},
+    "mpd": {8: 1.0, 20: 0.5, 52: 1.0},
+    "minucb": {8: 4.0, 20: 1.0, 52: 4.0},
+    "la-minucb": {8: 1.0, 20: 1.0, 52: 1.0},
 }
 
 
-def ars_setting(d: int) -> tuple[float, float]:
-    """(ν / l(d), α) of ARS at dimension `d`: :data:`ARS_TUNED` at the nearest tuned d."""
-    nearest = min(ARS_TUNED, key=lambda tuned: (abs(np.log(tuned / d)), tuned))
-    return ARS_TUNED[nearest]
+def tuned_scale(method: str, d: int) -> float:
+    """The tuning scale of `method` at dimension `d`: :data:`TUNED` at the nearest tuned d."""
+    per_dim = TUNED.get(method)
+    if not per_dim:
+        return 1.0
+    nearest = min(per_dim, key=lambda tuned: (abs(np.log(tuned / d)), tuned))
+    return per_dim[nearest]
+
+
+#: The equal-effort tuning protocol (issue 13; `python benchmarks/tune_methods.py`): every
+#: method with a step or search-region setting gets the same four settings, its published
+#: value times each scale below, on the same held-out objectives (objective seed 1) and budget.
+TUNING_SCALES: tuple[float, ...] = (0.5, 1.0, 2.0, 4.0)
+#: CRBO's confidence-region level γ < 1 for each scale (γ is not a length: the four levels
+#: bracket the published 0.6 as the scales bracket 1).
+CRBO_GAMMAS: dict[float, float] = {0.5: 0.3, 1.0: 0.6, 2.0: 0.8, 4.0: 0.9}
+
+
+def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
+    """The configuration keywords of `method` at tuning scale `scale` (1: the published ones).
+
+    The scale multiplies the method's step and search-region sizes: ARS's step α and noise ν
+    (published 0.02 and 0.2·l(d)); GIBO's loop (GIBO family, MinUCB, LA-MinUCB) η and δ (0.25,
+    0.2); MPD δ and its walk step (0.2, 0.01); TuRBO-1's initial trust-region length (0.8; the
+    largest length 1.6 rises with it); CRBO takes γ from :data:`CRBO_GAMMAS`. EI-BO and LES
+    have no such setting (their acquisition ranges over the whole box): an empty dict.
+    """
+    from simtune.tasks.synthetic import mean_lengthscale
+
+    if scale not in TUNING_SCALES:
+        raise ValueError(f"scale must be one of {TUNING_SCALES}, got {scale!r}")
+    if method == "ars":
+        return {"nu": 0.2 * scale * mean_lengthscale(d), "step_size": 0.02 * scale}
+    if method in ("gibo", "hci-gibo", "s-hci-gibo", "minucb", "la-minucb"):
+        return {"eta": 0.25 * scale, "delta": 0.2 * scale}
+    if method == "mpd":
+        return {"delta": 0.2 * scale, "walk_step": 0.01 * scale}
+    if method == "turbo":
+        return {"length_init": 0.8 * scale, "length_max": max(1.6, 0.8 * scale)}
+    if method == "crbo":
+        return {"gamma": CRBO_GAMMAS[scale]}
+    if method in ("ei-bo", "les"):
+        return {}
+    raise ValueError(f"unknown method {method!r}")
 
 
 GIBO_FAMILY = ("gibo", "hci-gibo", "s-hci-gibo")
@@ -82,6 +126,10 @@ VARIANTS: dict[str, dict[str, Any]] = {
     # Nothing hand-tuned (issue 14): the true hyperparameters, δ and β are dropped and fitted
     # from the simulator before the first real query (see `method_config`).
     "simulator": {"hyperparameters": "simulator"},
+    # The published step and region sizes instead of the equal-effort tuned ones (:data:`TUNED`);
+    # the only variant that applies to every method (not to the reference convention, which
+    # runs the published settings anyway).
+    "published": {},
 }
 #: Keywords the "simulator" variant removes (they are fitted instead).
 FITTED_KEYS = (
@@ -117,6 +165,9 @@ class Job:
     generator: str = "published"
     objective_seed: int = 0
     variant: str = ""
+    #: Step and region sizes of the method: the published ones times `scale`
+    #: (:func:`tuned_keywords`; :func:`plan` sets the tuned scale, :data:`TUNED`).
+    scale: float = 1.0
     mode: InitVar[str | None] = None
 
     def __post_init__(self, mode: str | None) -> None:
@@ -126,6 +177,8 @@ class Job:
         given = None if mode is not None and self.generator == "published" else self.generator
         generator = resolve_generator(given, mode, "published", stacklevel=4)
         object.__setattr__(self, "generator", generator)
+        if self.scale not in TUNING_SCALES:
+            raise ValueError(f"scale must be one of {TUNING_SCALES}, got {self.scale!r}")
 
     @property
     def label(self) -> str:
@@ -155,7 +208,9 @@ def plan(
 
     `generator` is the objective generator, "published" (default) or "exact" (`mode`: its
     deprecated earlier name, warns). `variant` (names of :data:`VARIANTS` joined by "+")
-    applies to the corrected HCI-GIBO and S-HCI-GIBO jobs only.
+    applies to the corrected HCI-GIBO and S-HCI-GIBO jobs, except "published" (the published
+    step and region sizes instead of the tuned ones, :data:`TUNED`), which applies to every job
+    but the reference convention's.
     """
     from simtune.tasks.synthetic.objective import resolve_generator
 
@@ -174,7 +229,12 @@ def plan(
             for method in methods:
                 for convention in conventions if method in GIBO_FAMILY else [None]:
                     for seed in seeds:
-                        own = variant if _takes_variant(method, convention) else ""
+                        own = _own_variant(method, convention, variant)
+                        names = set(own.split("+"))
+                        published = convention == "reference" or bool(
+                            names & {"published", "simulator"}
+                        )
+                        scale = 1.0 if published else tuned_scale(method, dim)
                         jobs.append(
                             Job(
                                 method,
@@ -186,13 +246,22 @@ def plan(
                                 generator,
                                 objective_seed,
                                 own,
+                                scale,
                             )
                         )
     return jobs
 
 
-def _takes_variant(method: str, convention: str | None) -> bool:
-    return method in ("hci-gibo", "s-hci-gibo") and convention == "corrected"
+def _own_variant(method: str, convention: str | None, variant: str) -> str:
+    """The part of `variant` that applies to a job of `method` in `convention`.
+
+    Corrected HCI-GIBO and S-HCI-GIBO take the whole variant; every other job only
+    "published", and the reference convention nothing (it runs the published settings).
+    """
+    if method in ("hci-gibo", "s-hci-gibo") and convention == "corrected":
+        return variant
+    names = variant.split("+")
+    return "published" if "published" in names and convention != "reference" else ""
 
 
 def variant_overrides(variant: str) -> dict[str, Any]:
@@ -221,7 +290,7 @@ def method_config(job: Job, objective: Any) -> OptimizerConfig:
 
 def _method_keywords(job: Job, objective: Any) -> dict[str, Any]:
     """The job's settings of its method: the per-method configuration of the benchmark."""
-    from simtune.tasks.synthetic import GAP_OUTPUTSCALE, mean_lengthscale
+    from simtune.tasks.synthetic import GAP_OUTPUTSCALE
 
     d = job.dim
     unit = (np.zeros(d), np.ones(d))
@@ -232,11 +301,14 @@ def _method_keywords(job: Job, objective: Any) -> dict[str, Any]:
     outputscale = objective.mean_square("f") if exact else 1.0
     gap_outputscale = objective.mean_square("gap") if exact else GAP_OUTPUTSCALE
     hypers = {"lengthscale": objective.lengthscales, "outputscale": outputscale, "noise": 0.01}
+    # The job's step and region sizes (`plan` gives the equal-effort tuned scale, TUNED, except
+    # where the published sizes are the point: the reference convention, the "published"
+    # variant, and "simulator", nothing hand-tuned, issue 14).
+    scale = job.scale
     if job.method in GIBO_FAMILY:
         config: dict[str, Any] = {
             **hypers,
-            "eta": 0.25,
-            "delta": 0.2,
+            **tuned_keywords(job.method, d, scale),
             "convention": job.convention,
             "seed": job.seed,
             # reference: f is defined on ℝ^d, the published code does not bound θ.
@@ -262,18 +334,8 @@ def _method_keywords(job: Job, objective: Any) -> dict[str, Any]:
             config.update(overrides)
         return config
     if job.method == "ars":
-        factor, step = ars_setting(d)
-        return {
-            "nu": factor * mean_lengthscale(d),
-            "step_size": step,
-            "seed": job.seed,
-            "bounds": None,
-        }
-    if job.method in LOCAL_PEERS:
-        return {**hypers, "delta": 0.2, "seed": job.seed}
-    if job.method == "crbo":
-        return {**hypers, "gamma": 0.6, "seed": job.seed}
-    return {**hypers, "seed": job.seed}
+        return {**tuned_keywords("ars", d, scale), "seed": job.seed, "bounds": None}
+    return {**hypers, **tuned_keywords(job.method, d, scale), "seed": job.seed}
 
 
 def run_job(job_dict: dict[str, Any]) -> dict[str, Any]:
@@ -395,6 +457,8 @@ def canonical_job(job: Mapping[str, Any]) -> dict[str, Any]:
         canonical["generator"] = mode
     if "generator" in canonical:
         canonical["generator"] = check_generator(canonical["generator"])
+    # Records written before the equal-effort tuning ran the published sizes.
+    canonical.setdefault("scale", 1.0)
     return canonical
 
 
