@@ -40,19 +40,19 @@ METHODS = ("ars", "gibo", "hci-gibo", "s-hci-gibo", "crbo", "turbo", "mpd", "min
 
 
 def run(method: str, dim: int, index: int, scale: float, budget: int) -> dict:
-    """One run on held-out objective `index`: SA after 0..budget real evaluations, CPU s."""
-    from simtune.experiments.synthetic import GIBO_FAMILY, Job, method_config
-    from simtune.experiments.trials import execute_trial
-    from simtune.tasks.registry import make_task
+    """One run on held-out objective `index`: SA after 0..budget real evaluations, CPU s.
+
+    The run is the benchmark's own job (`run_job`), on objective seed 1 at tuning scale `scale`.
+    """
+    from dataclasses import asdict
+
+    from simtune.experiments.synthetic import GIBO_FAMILY, Job, run_job
 
     start = time.process_time()
     convention = "corrected" if method in GIBO_FAMILY else None
     job = Job(method, convention, dim, index, 0, budget, objective_seed=HELD_OUT_SEED, scale=scale)
-    task = make_task("synthetic", dim=dim, index=index, seed=0, objective_seed=HELD_OUT_SEED)
-    config = method_config(job, task.objective)
-    trial = execute_trial(task, method, config, budget=budget)
-    values = [task.score(theta) for theta in trial.guesses]
-    curve = running_best(values) / task.objective.f_max
+    record = run_job(asdict(job))
+    curve = running_best(record["values"]) / record["f_max"]
     return {
         "method": method,
         "d": dim,
