@@ -82,7 +82,8 @@ def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
 
     The scale multiplies the method's step and search-region sizes: ARS's step α and noise ν
     (published 0.02 and 0.2·l(d)); GIBO's loop (GIBO family, MinUCB, LA-MinUCB) η and δ (0.25,
-    0.2); MPD δ and its walk step (0.2, 0.01); TuRBO-1's initial trust-region length (0.8; the
+    0.2; MinUCB and LA-MinUCB ignore η, their bound sets the step, so only δ moves them);
+    MPD δ and its walk step (0.2, 0.01); TuRBO-1's initial trust-region length (0.8; the
     largest length 1.6 rises with it); CRBO takes γ from :data:`CRBO_GAMMAS`. EI-BO and LES
     have no such setting (their acquisition ranges over the whole box): an empty dict.
     """
