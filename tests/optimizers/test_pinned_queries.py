@@ -6,11 +6,23 @@ different start for the acquisition maximizer) fails here. The recorded values
 (`data/pinned_queries.json`) are written by running this file as a script
 (`PYTHONPATH=src python tests/optimizers/test_pinned_queries.py`), which is only right when a
 change of the queries is intended.
+
+Across machines the queries of most methods agree to ~1e-13 (another BLAS kernel changes only
+the last bits), and they are compared at 1e-9. A few methods maximize an acquisition with
+exactly tied optima, so the last bits of the linear algebra decide which optimum is returned
+and the whole run after it differs (:data:`TIED`). For those only the prefix before the tie
+and the structure (source, role, update of every query) are compared with the recorded file;
+the values are compared bit-exactly with a reference that the first run on each machine and
+BLAS configuration records in pytest's cache (`pytest --cache-clear` forgets it, as does an
+intended change of the queries).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
+import os
+import platform
 from pathlib import Path
 from typing import Any
 
@@ -75,6 +87,44 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
 }
 
 
+# name: (queries compared with the recorded file, why the rest cannot be).
+TIED: dict[str, tuple[int, str]] = {
+    "mpd": (1, "the first query after x0 maximizes an acquisition symmetric about theta* (mu = 0)"),
+    "la-minucb": (2, "the look-ahead bound's maximizer is tied between mirrored candidates"),
+    "la-minucb-autograd": (2, "as la-minucb"),
+}
+
+
+def machine_key() -> str:
+    """What decides the last bits of the linear algebra: CPU, BLAS builds and their settings."""
+    import scipy.linalg  # noqa: F401  (loads scipy's BLAS, so that it is listed)
+    import torch
+    from threadpoolctl import threadpool_info
+
+    cpu = ""
+    if Path("/proc/cpuinfo").exists():
+        lines = Path("/proc/cpuinfo").read_text(errors="replace").splitlines()
+        cpu = next((line for line in lines if line.startswith(("model name", "CPU part"))), "")
+    libraries = sorted(
+        {
+            f"{lib.get('internal_api')} {lib.get('version')} {lib.get('architecture')}"
+            for lib in threadpool_info()
+        }
+    )
+    facts = [
+        platform.machine(),
+        cpu,
+        np.__version__,
+        torch.__version__,
+        *libraries,
+        *(f"{name}={os.environ.get(name, '')}" for name in BLAS_VARIABLES),
+    ]
+    return hashlib.sha256("\n".join(facts).encode()).hexdigest()[:16]
+
+
+BLAS_VARIABLES = ("OPENBLAS_CORETYPE", "MKL_CBWR", "MKL_ENABLE_INSTRUCTIONS", "MKL_DEBUG_CPU_TYPE")
+
+
 def objective(theta: np.ndarray) -> float:
     x = np.asarray(theta, dtype=np.float64)
     return float(np.exp(-np.sum((x - [0.65, 0.35, 0.5]) ** 2) / 0.1) + 0.2 * np.sin(3.0 * x[0]))
@@ -101,17 +151,35 @@ def test_every_method_is_pinned() -> None:
     assert set(json.loads(PINNED.read_text())) == set(CASES)
 
 
+def test_the_tied_methods_are_pinned_methods() -> None:
+    assert set(TIED) <= set(CASES)
+    assert all(1 <= prefix < ASKS for prefix, _ in TIED.values())
+
+
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_the_first_queries_match_the_recorded_ones(name: str) -> None:
+def test_the_first_queries_match_the_recorded_ones(
+    name: str, request: pytest.FixtureRequest
+) -> None:
     expected = json.loads(PINNED.read_text())[name]
     actual = record(name)
     assert [q[:3] for q in actual["queries"]] == [q[:3] for q in expected["queries"]]
-    # Not bit-exact: the recorded values must survive another BLAS; any change of a random
-    # draw or an acquisition start moves the queries by far more than this.
-    np.testing.assert_allclose(
-        [q[3] for q in actual["queries"]], [q[3] for q in expected["queries"]], atol=1e-9, rtol=0
-    )
-    np.testing.assert_allclose(actual["theta"], expected["theta"], atol=1e-9, rtol=0)
+    values = np.array([q[3] for q in actual["queries"]])
+    recorded = np.array([q[3] for q in expected["queries"]])
+    if name not in TIED:
+        # Not bit-exact: the recorded values must survive another BLAS; any change of a random
+        # draw or an acquisition start moves the queries by far more than this.
+        np.testing.assert_allclose(values, recorded, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(actual["theta"], expected["theta"], atol=1e-9, rtol=0)
+        return
+    prefix, _ = TIED[name]
+    np.testing.assert_allclose(values[:prefix], recorded[:prefix], atol=1e-9, rtol=0)
+    # Bit-exact on one machine: the first run there records the reference.
+    key = f"simtune/pinned-queries/{machine_key()}/{name}"
+    reference = request.config.cache.get(key, None)
+    if reference is None:
+        request.config.cache.set(key, actual)
+    else:
+        assert actual == reference, f"{name}: the queries changed on this machine ({key})"
 
 
 if __name__ == "__main__":

@@ -13,6 +13,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 from study_helpers import (
     cli_env,
@@ -167,7 +168,10 @@ def test_a_store_written_with_schema_version_1_still_loads_and_continues(tmp_pat
     shutil.copyfile(V1_STORE, path)
     with Study.load(path, "old") as study:
         assert [t.state for t in study.trials] == ["told", "told", "told", "failed", "pending"]
-        assert study.theta.tolist() == [0.5274675682813444, 0.4466564653148137]
+        # Not bit-exact: the replay runs on this machine's BLAS, the file was written on another.
+        np.testing.assert_allclose(
+            study.theta, [0.5274675682813444, 0.4466564653148137], rtol=1e-12
+        )
         drive(study, 2)
         assert study.n_real == 5
     connection = sqlite3.connect(path)
