@@ -12,7 +12,10 @@ In the published code the check is applied to s = η μ whatever step is then ta
 reference optimizer therefore passes `step = eta * mean`. With that step the reference value
 is the code's 1 − Φ((Lη‖μ‖/2 − ‖μ‖)/v), and it reproduces the paper's toy numbers 97 % / 76 %.
 
-Commitment rules (`CommitmentRule.rule`; docs/deviations.md H5, H7):
+Commitment rules (`CommitmentRule.rule`; docs/deviations.md H5, H7, H11):
+    marginal    p̄ = mean over draws z_k of the hyperparameter posterior of Φ(m_k/√v_k): the
+                exact probability averaged over what the data leave uncertain about the kernel's
+                scale, the noise and the gap (simtune.models.hyperposterior)
     exact       p = Φ(m/√v), with m and v the posterior mean and variance of f(θ+s) − f(θ):
                 the two values are jointly Gaussian under the GP, so no bound is needed
     lipschitz   Lemma 1 with an L that really bounds the curvature for the SE kernel:
@@ -35,8 +38,8 @@ from simtune.errors import CommitmentInfeasibleWarning, ShapeError
 
 Convention = Literal["corrected", "reference"]
 CONVENTIONS = ("corrected", "reference")
-Rule = Literal["exact", "lipschitz", "heuristic"]
-RULES = ("exact", "lipschitz", "heuristic")
+Rule = Literal["marginal", "exact", "lipschitz", "heuristic"]
+RULES = ("marginal", "exact", "lipschitz", "heuristic")
 
 
 def _as_array(value: Any, name: str) -> np.ndarray:
@@ -188,7 +191,8 @@ class CommitmentRule:
         lipschitz: for `rule="heuristic"`: a fixed L, or "heuristic" for σ_f²/mean(l) of the
             current kernel.
         convention: "corrected" or "reference" (see :func:`improvement_probability`).
-        rule: "exact" (Φ(m/√v) of the improvement f(θ+s) − f(θ)), "lipschitz" (Lemma 1 with
+        rule: "marginal" (Φ(m/√v) averaged over the hyperparameter posterior), "exact"
+            (Φ(m/√v) of the improvement f(θ+s) − f(θ)), "lipschitz" (Lemma 1 with
             the Rice bound of :func:`curvature_bound`) or "heuristic" (Lemma 1 with `lipschitz`;
             the only rule of the reference convention).
         risk: for `rule="lipschitz"`: the prior probability ε that the curvature bound fails,
@@ -239,7 +243,7 @@ class CommitmentRule:
         return improvement_probability(mean, cov, step, lipschitz, self.convention)
 
     def step_probabilities(
-        self, model: Any, theta: Any, mean: Any, cov: Any, steps: Any
+        self, model: Any, theta: Any, mean: Any, cov: Any, steps: Any, hyper: Any = None
     ) -> np.ndarray:
         """Improvement probability of each row of `steps` (ascent steps from `theta`).
 
@@ -248,12 +252,20 @@ class CommitmentRule:
             theta: `d` current point.
             mean, cov: the gradient posterior at `theta` (Lemma-1 rules).
             steps: `m x d` candidate steps.
+            hyper: for rule "marginal", the
+                :class:`~simtune.models.hyperposterior.HyperPosterior` of the model's data.
         """
         steps = _as_array(steps, "steps").reshape(-1, np.size(theta))
         norms = np.linalg.norm(steps, axis=1)
         out = np.zeros(steps.shape[0])
         live = norms > 0
         if not live.any():
+            return out
+        if self.rule == "marginal":
+            if hyper is None:
+                raise ValueError("commitment 'marginal' needs the hyperparameter posterior")
+            theta_np = _as_array(theta, "theta").reshape(-1)
+            out[live] = hyper.improvement_probabilities(theta_np, theta_np + steps[live])
             return out
         if self.rule == "exact":
             theta_np = _as_array(theta, "theta").reshape(-1)

@@ -75,20 +75,14 @@ def test_fitted_hyperparameters_run_beside_the_hand_tuned_ones(tmp_path: Path, c
     assert record["config"]["hyperparameters"] == "simulator"
     assert record["config"]["lengthscale"] is None  # nothing hand-tuned reached the optimizer
     assert record["n_real"] == 2 and record["n_sim"] > 2 * 25  # the prior design ran first
-    assert record["config"]["narrow_on_gap"] is False and record["trust_scale"] == 1.0
+    assert "narrow_on_gap" not in record["config"]
+    # The robot model's factors on the fitted values, as the hyperparameter posterior has them.
+    assert set(record["robot_model"]) >= {"lengthscale", "outputscale", "noise"}
     assert main([*arguments, "--methods", "s-hci-gibo"]) == 0  # the hand-tuned one, beside it
-    narrow = ["--methods", "s-hci-gibo", "--hyperparameters", "simulator-narrow"]
-    assert main([*arguments, *narrow]) == 0
-    narrowed = out / "trials" / "reacher5d-25" / "s-hci-gibo+simulator-narrow-c1000-r0.json"
-    record = json.loads(narrowed.read_text())
-    assert record["config"]["hyperparameters"] == "simulator"
-    assert record["config"]["narrow_on_gap"] is True
-    assert 0 < record["trust_scale"] <= 1.0
     assert main(["plot", "fancy-gym", str(out)]) == 0
     table = capsys.readouterr().out
     assert "| reacher5d-25 | s-hci-gibo | 1 |" in table
     assert "| reacher5d-25 | s-hci-gibo+simulator | 1 |" in table
-    assert "| reacher5d-25 | s-hci-gibo+simulator-narrow | 1 |" in table
 
 
 def test_fitting_is_refused_for_methods_that_cannot_and_old_records_keep_their_label(

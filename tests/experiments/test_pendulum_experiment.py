@@ -119,18 +119,14 @@ def test_configurations_store_the_dmp_under_its_new_name() -> None:
         replace(CONFIGS["tuned"], dmp="exact")
 
 
-def test_the_configurations_without_hand_tuning_narrow_on_the_robots_gap() -> None:
+def test_the_configurations_without_hand_tuning_have_no_switches() -> None:
+    """One robot model for every method (issue 27): the fitted configurations pass no
+    per-method switch (the earlier narrow_on_gap / robot_noise_floor)."""
     for name, config in CONFIGS.items():
-        kwargs = config.optimizer_kwargs("shci-real", "corrected", seed=0)
-        fitted = config.hyperparameters == "simulator"
-        assert kwargs.get("narrow_on_gap", False) is fitted, name
-        built = config.optimizer_config("hci-real", "corrected", seed=0)
-        assert built.narrow_on_gap is fitted, name
-        # The robot-noise floor: HCI-GIBO's settings of the paper box only.
-        assert kwargs.get("robot_noise_floor", False) is False, name
-        for setting in ("hci-real", "hci-sim"):
-            built = config.optimizer_config(setting, "corrected", seed=0)
-            assert built.robot_noise_floor is (name == "paper-simulator"), (name, setting)
+        for setting in ("shci-real", "hci-real", "hci-sim"):
+            kwargs = config.optimizer_kwargs(setting, "corrected", seed=0)
+            assert not {"narrow_on_gap", "robot_noise_floor"} & set(kwargs), (name, setting)
+            config.optimizer_config(setting, "corrected", seed=0)  # valid
 
 
 def test_the_trajectory_plot_reads_a_record_with_the_earlier_dmp_name(
@@ -240,3 +236,27 @@ def test_the_tuned_mean_configuration_starts_the_prior_mean_at_the_first_robot_c
     record = run_trial(asdict(TrialJob("la-minucb-real", 0, 3, config="tuned-mean")))
     assert record["optimizer"]["mean"] == "first"
     assert record["n_real"] == 3
+
+
+def test_the_trade_off_counts_the_incumbent_only_where_an_update_evaluated_it() -> None:
+    """Issue 27: corrected S-HCI-GIBO evaluates θ* only after max_free_updates updates without
+    a robot rollout, so the figure counts it from each update's stored flag (records written
+    before the flag existed evaluated it at every update)."""
+    from simtune.plots.pendulum import trade_off_counts
+
+    updates = [
+        {"index": 0, "queries": {"sim": 4, "real": 1}, "incumbent": True},
+        {"index": 1, "queries": {"sim": 2}, "incumbent": False},
+        {"index": 2, "queries": {"sim": 0, "real": 2}, "incumbent": False},
+    ]
+    old = [{"index": 0, "queries": {"sim": 1, "real": 0}}]
+    records = [
+        {"job": {"setting": "shci-real"}, "updates": updates},
+        {"job": {"setting": "shci-real"}, "updates": old},
+        {"job": {"setting": "hci-real"}, "updates": updates},
+    ]
+    sims, reals, total = trade_off_counts(records)
+    assert total == 3 and sims.shape == reals.shape == (2, 3)
+    np.testing.assert_array_equal(reals[0], [2, 0, 2])
+    np.testing.assert_array_equal(sims[0], [4, 2, 0])
+    assert reals[1, 0] == 1 and np.isnan(reals[1, 1])

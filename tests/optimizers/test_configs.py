@@ -236,7 +236,7 @@ def test_a_config_is_frozen_and_replace_validates() -> None:
 def test_the_defaults_that_depend_on_the_convention_are_resolved_by_the_config() -> None:
     corrected = HCIGIBOConfig(lengthscale=0.3)
     reference = HCIGIBOConfig(lengthscale=0.3, convention="reference")
-    assert (corrected.rule, corrected.resolved_step_halvings) == ("exact", 3)
+    assert (corrected.rule, corrected.resolved_step_halvings) == ("marginal", 3)
     assert (reference.rule, reference.resolved_step_halvings) == ("heuristic", 0)
     assert (corrected.resolved_uncommitted, reference.resolved_uncommitted) == ("best", "step")
     assert (corrected.incumbent_evaluated, reference.incumbent_evaluated) == (False, True)

@@ -178,7 +178,7 @@ def test_mean_first_moves_la_minucb_off_the_optimistic_corners() -> None:
 @pytest.mark.parametrize(
     ("mean", "extra", "message"),
     [
-        ("last", {}, "number or 'first'"),
+        ("last", {}, "a number, 'first' or 'gls'"),
         (float("nan"), {}, "finite"),
         ("first", {"hyperparameters": "simulator"}, "both set the prior mean"),
     ],

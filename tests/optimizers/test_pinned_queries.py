@@ -4,8 +4,8 @@ The contract tests check that a run repeats itself within one version; this file
 repeats across versions: a refactoring that changes what a method asks (another random draw, a
 different start for the acquisition maximizer) fails here. The recorded values
 (`data/pinned_queries.json`) are written by running this file as a script
-(`PYTHONPATH=src python tests/optimizers/test_pinned_queries.py`), which is only right when a
-change of the queries is intended.
+(`PYTHONPATH=src python tests/optimizers/test_pinned_queries.py [METHOD ...]`), which is only
+right when a change of the queries is intended.
 
 Across machines the queries of most methods agree to ~1e-13 (another BLAS kernel changes only
 the last bits), and they are compared at 1e-9. A few methods maximize an acquisition with
@@ -175,12 +175,22 @@ def test_the_first_queries_match_the_recorded_ones(
     np.testing.assert_allclose(values[:prefix], recorded[:prefix], atol=1e-9, rtol=0)
     # Bit-exact on one machine: the first run there records the reference.
     key = f"simtune/pinned-queries/{machine_key()}/{name}"
-    reference = request.config.cache.get(key, None)
+    cache = getattr(request.config, "cache", None)
+    if cache is None:  # run with -p no:cacheprovider: a second run must repeat the first
+        assert record(name) == actual, f"{name}: a same-seed run asked different queries"
+        return
+    reference = cache.get(key, None)
     if reference is None:
-        request.config.cache.set(key, actual)
+        cache.set(key, actual)
     else:
         assert actual == reference, f"{name}: the queries changed on this machine ({key})"
 
 
 if __name__ == "__main__":
-    PINNED.write_text(json.dumps({name: record(name) for name in sorted(CASES)}, indent=1) + "\n")
+    import sys
+
+    # Arguments: re-record only these methods (an intended change of their queries).
+    names = sys.argv[1:] or sorted(CASES)
+    pinned = json.loads(PINNED.read_text()) if PINNED.exists() else {}
+    pinned.update({name: record(name) for name in names})
+    PINNED.write_text(json.dumps(dict(sorted(pinned.items())), indent=1) + "\n")

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 import simtune
-from simtune.models.prior import PriorWarning, fit_gap, fit_prior, space_filling_design
+from simtune.models.prior import PriorWarning, fit_prior, space_filling_design
 from simtune.optimizers import GIBO, HCIGIBO, SHCIGIBO
 
 D = 3
@@ -79,7 +79,9 @@ def test_given_values_override_the_fitted_ones_and_minimize_keeps_the_sign() -> 
     assert optimizer.noise == pytest.approx(0.02) and optimizer.delta == 0.1
     # The prior mean is in the user's direction (sim > 0 on average), as fit_prior returns it.
     assert optimizer.prior.mean > 0 and optimizer.prior_mean == optimizer.prior.mean
-    assert float(optimizer.model.mean) == pytest.approx(-optimizer.prior.mean)  # maximized
+    # The model maximizes: its mean is estimated under N(−prior mean, σ_f²) (mean_sd = 1).
+    expected = optimizer.model.gls_mean([], 1.0, -optimizer.prior.mean)[0]
+    assert float(optimizer.model.mean) == pytest.approx(expected, rel=1e-12)
     assert result.counts["sim"] >= 20
 
 
@@ -107,31 +109,31 @@ def test_a_run_repeats_exactly_and_estimates_the_robot_noise_from_pairs(cls) -> 
     # The simulator is deterministic, so the noise of real − sim is the robot's: the estimate is
     # within a factor 3 of the variance of the noise actually drawn (0.05² in expectation).
     realized = float(np.mean(np.square(drawn)))
-    assert 1 / 3 < first.noise / realized < 3, (first.gap_estimate, realized)
+    assert 1 / 3 < first.noise / realized < 3, (first.pair_estimate.summary(), realized)
     assert float(first.model.noise[0]) == pytest.approx(first.noise)
 
 
 @pytest.mark.parametrize("cls", [HCIGIBO, SHCIGIBO])
-def test_the_robot_noise_floor_keeps_the_refined_noise_at_its_initial_value(cls) -> None:
-    def run(noise_std: float, floor: bool):
-        optimizer = cls(
-            X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, robot_noise_floor=floor
-        )
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore", PriorWarning)
-            simtune.optimize(optimizer, make_real(noise_std), sim=sim, budget=12)
-        return optimizer
-
-    # A noiseless robot: the pairs' estimate falls far below the initial noise; the floor
-    # keeps the model's robot noise at the initial value, the estimate itself is unchanged.
-    free, floored = run(0.0, False), run(0.0, True)
-    initial = floored.prior.robot_noise
-    assert free.gap_estimate.robot_noise < 0.1 * initial and free.noise < 0.1 * initial
-    assert floored.gap_estimate.robot_noise < 0.1 * initial
-    assert floored.noise == initial and float(floored.model.noise[0]) == initial
-    # A robot much noisier than the floor: once the pairs show it, the estimate is used as is.
-    noisy = run(1.0, True)
-    assert noisy.noise == noisy.gap_estimate.robot_noise > 10 * initial
+def test_a_few_pairs_cannot_collapse_the_robot_noise(cls) -> None:
+    """Issue 27: the noise estimated from 3 pairs of a robot with noise sd 0.1 stays within a
+    factor 10 of the truth (the earlier MAP fit fell to 1e-8 of it), and a noiseless robot's
+    estimate stops at the floor 1e-6 σ_f², not at 1e-10."""
+    optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
+    real = make_real(0.1)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PriorWarning)
+        while len(optimizer._pairs) < 3:
+            query = optimizer.ask()
+            value = real(query.theta) if query.source == "real" else sim(query.theta)
+            optimizer.tell(query, value)
+        optimizer.ask()  # the next update refines from the 3 pairs
+    assert optimizer.pair_estimate is not None
+    assert 0.1 * 0.01 < optimizer.noise < 10 * 0.01, optimizer.pair_estimate.summary()
+    noiseless = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", PriorWarning)
+        simtune.optimize(noiseless, make_real(0.0), sim=sim, budget=12)
+    assert noiseless.noise >= 1e-6 * noiseless.kernel.outputscale * (1 - 1e-12)
 
 
 def test_s_hci_gibo_defaults_the_gap_and_beta_from_the_fitted_prior() -> None:
@@ -191,11 +193,10 @@ def test_bad_settings_are_rejected_with_clear_errors() -> None:
         HCIGIBO(X0, hyperparameters="simulator")
     with pytest.raises(ValueError, match="need hyperparameters='simulator'"):
         HCIGIBO(X0, lengthscale=0.2, prior_design=5)
-    for name in ("narrow_on_gap", "robot_noise_floor"):
-        with pytest.raises(ValueError, match="robot_noise_floor need hyperparameters='simulator'"):
-            HCIGIBO(X0, lengthscale=0.2, **{name: True})
-        with pytest.raises(TypeError, match=f"{name} must be True or False, got 'yes'"):
-            HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", **{name: "yes"})
+    with pytest.raises(ValueError, match="unknown hyperprior settings"):
+        HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", hyperprior={"lengthscales": 1})
+    with pytest.raises(ValueError, match="mean_sd must be a finite width"):
+        HCIGIBO(X0, lengthscale=0.2, mean_sd=-1.0)
     with pytest.raises(ValueError, match="at least 2"):
         HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=1)
     with pytest.raises(ValueError, match="hyperpriors apply"):
@@ -204,98 +205,41 @@ def test_bad_settings_are_rejected_with_clear_errors() -> None:
     assert np.all(radius.ask().theta == X0)
 
 
-def make_rough_real(seed: int = 1):
-    """A robot whose difference to the simulator varies far more than the simulator does."""
+def _offset_or_noise(shift: float, noise_std: float, seed: int = 1):
     rng = np.random.default_rng(seed)
+    drawn: list[float] = []
 
     def real(theta: np.ndarray) -> float:
-        return sim(theta) + 6.0 * np.sin(9 * theta[0] + 7 * theta[1]) + 0.01 * rng.standard_normal()
+        drawn.append(noise_std * float(rng.standard_normal()))
+        return sim(theta) + shift + drawn[-1]
 
-    return real
-
-
-def _run_narrowing(cls, real, budget=20, **keywords):
-    keywords = {"narrow_on_gap": True, **keywords}
-    optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, **keywords)
-    estimates: list[float] = []
-    fit = optimizer._fit_gap
-
-    def recording(*args, **kwargs):  # the gap variance of every fit (early ones too)
-        estimate = fit(*args, **kwargs)
-        estimates.append(estimate.outputscale)
-        return estimate
-
-    optimizer._fit_gap = recording
-    with warnings.catch_warnings(record=True) as caught:
-        warnings.simplefilter("always", PriorWarning)
-        simtune.optimize(optimizer, real, sim=sim, budget=budget)
-    narrowed = [w for w in caught if "narrowed" in str(w.message)]
-    return optimizer, estimates, narrowed
+    return real, drawn
 
 
 @pytest.mark.parametrize("cls", [HCIGIBO, SHCIGIBO])
-def test_a_robot_that_varies_more_than_the_simulator_narrows_the_search(cls) -> None:
-    optimizer, estimates, narrowed = _run_narrowing(cls, make_rough_real())
-    prior = optimizer.prior
-    signal = prior.outputscale
-    # The scale is the smallest √(σ_f²/gap) over the refinements so far (it only shrinks).
-    expected = min([1.0, *(np.sqrt(signal / g) for g in estimates if g > signal)])
-    assert expected < 0.8, estimates  # the gap really was larger than σ_f²
-    assert optimizer.trust_scale == pytest.approx(expected, rel=1e-12)
-    assert np.allclose(optimizer.lengthscale, prior.search_lengthscale * expected, rtol=1e-12)
-    assert optimizer.delta == pytest.approx(prior.delta * expected, rel=1e-12)
-    assert len(narrowed) == 1 and "exceeds the simulator's signal variance" in str(
-        narrowed[0].message
-    )
-    if cls is SHCIGIBO:
-        gap = optimizer.model.gaps[optimizer._gap_index()]
-        assert np.allclose(gap.lengthscale.numpy(), prior.search_lengthscale * expected)
-        trace = prior.outputscale * np.sum((prior.search_lengthscale * expected) ** -2.0)
-        assert optimizer.beta == pytest.approx(1e-3 * trace, rel=1e-10)
-
-
-def test_the_narrowing_decides_from_the_first_pair_and_leaves_the_noise_for_three() -> None:
-    optimizer = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0, narrow_on_gap=True)
-    real = make_rough_real()
+@pytest.mark.parametrize(("shift", "noise_std"), [(2.0, 0.05), (-1.5, 0.05), (0.0, 1.2)])
+def test_an_offset_or_white_noise_leaves_the_lengthscales_and_delta_alone(
+    cls, shift: float, noise_std: float
+) -> None:
+    """Issue 27: a robot that differs from the simulator by a constant or by noise has the
+    simulator's gradient, so the search keeps the fitted lengthscales and δ (the earlier
+    `narrow_on_gap` shrank them in every such run); the noise estimate is within a factor 3
+    of the noise actually drawn, and the constant goes to the pairs' offset."""
+    real, drawn = _offset_or_noise(shift, noise_std)
+    optimizer = cls(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", PriorWarning)
-        while optimizer.trust_scale == 1.0 and len(optimizer._pairs) < 3:
-            query = optimizer.ask()
-            optimizer.tell(query, real(query.theta) if query.source == "real" else sim(query.theta))
-    pairs = optimizer._pairs
-    assert optimizer.trust_scale < 1.0 and 1 <= len(pairs) < 3, (optimizer.trust_scale, pairs)
-    # The decision of the first pair(s) is √(σ_f²/gap) of the gap fitted on exactly them...
+        simtune.optimize(optimizer, real, sim=sim, budget=25)
     prior = optimizer.prior
-    gap = fit_gap(
-        np.stack([p[0] for p in pairs]),
-        np.array([p[1] - p[2] for p in pairs]),
-        prior.search_lengthscale,
-        outputscale=prior.gap_outputscale,
-        noise=prior.robot_noise,
-        sim_noise=prior.sim_noise,
-    ).outputscale
-    assert optimizer.trust_scale == pytest.approx(np.sqrt(optimizer.prior.outputscale / gap))
-    # ... and the robot noise and the gap estimate still wait for three pairs.
-    assert optimizer.gap_estimate is None and optimizer.noise == optimizer._initial_noise
+    assert np.array_equal(optimizer.lengthscale, prior.search_lengthscale)
+    assert optimizer.delta == prior.delta
+    realized = float(np.mean(np.square(drawn)))
+    assert 1 / 3 < optimizer.noise / realized < 3, (optimizer.noise, realized)
+    offset = optimizer.pair_estimate.mode_model.mean
+    assert abs(offset - shift) < 0.5 + 2 * noise_std, offset
 
 
-def test_narrowing_is_off_by_default_and_leaves_given_values_alone() -> None:
-    default = HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", seed=0)
-    assert default.settings.narrow_on_gap is False
-    off, _, narrowed = _run_narrowing(HCIGIBO, make_rough_real(), narrow_on_gap=False)
-    assert off.trust_scale == 1.0 and not narrowed
-    assert np.allclose(off.lengthscale, off.prior.search_lengthscale)
-    given, _, _ = _run_narrowing(HCIGIBO, make_rough_real(), lengthscale=0.3, delta=0.1)
-    assert given.trust_scale < 1.0  # the robot's pairs did show the large gap
-    assert np.allclose(given.lengthscale, 0.3) and given.delta == 0.1
-
-
-def test_a_robot_close_to_the_simulator_runs_exactly_as_without_narrowing() -> None:
-    runs = [
-        _run_narrowing(SHCIGIBO, make_real(0.05), narrow_on_gap=switch)[0]
-        for switch in (True, False)
-    ]
-    assert runs[0].trust_scale == 1.0
-    assert [q.theta.tolist() for q, _ in runs[0].history] == [
-        q.theta.tolist() for q, _ in runs[1].history
-    ]
+def test_the_removed_switches_are_refused_by_name() -> None:
+    for name in ("narrow_on_gap", "robot_noise_floor"):
+        with pytest.raises(TypeError, match=name):
+            HCIGIBO(X0, bounds=BOUNDS, hyperparameters="simulator", **{name: True})

@@ -119,6 +119,18 @@ def test_status_list_export_and_report(tmp_path, capsys):
     assert status["policy_updates"] == status["updates"] == 1
     assert status["update_unit"] == "policy update"
     assert "  policy updates 1\n" in _main(capsys, "status", "shci", "--storage", path)[1]
+    # The robot model (issue 27): the hyperparameter posterior's factors on the stated values,
+    # the same in the JSON and the text, and recomputed from the stored data on every load.
+    model = status["robot_model"]
+    assert set(model["factors"]) >= {"lengthscale", "outputscale", "noise"}
+    for entry in model["factors"].values():
+        assert entry["low"] <= entry["factor"] <= entry["high"]
+    with Study.load(path, "shci") as study:
+        expected = study.optimizer.robot_model()
+    for name, entry in expected["factors"].items():
+        assert model["factors"][name] == pytest.approx(entry, rel=1e-9)
+    text = _main(capsys, "status", "shci", "--storage", path)[1]
+    assert "  robot model    lengthscale x" in text
 
 
 def test_status_says_iterations_for_a_gp_baseline(tmp_path, capsys):

@@ -6,6 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
+from typing import Any
 
 from simtune.cli.common import add_group, add_kind, run_jobs
 
@@ -99,18 +100,54 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         description="Runs HCI-GIBO and S-HCI-GIBO on within-model objectives (resumable, like "
         "bench synthetic), then prints per method and dimension the committed steps, the "
         "fraction that truly improve f, the mean stated probability and the near two-point "
-        "returns, and writes calibration.md and a reliability diagram (reliability.png).",
+        "returns, and writes calibration.md and a reliability diagram (reliability.png). "
+        "With --misspecified: the same on exact GP sample paths, with the optimizer told "
+        "wrong hyperparameters (the grid of --rows) or none (the 'simulator' row).",
     )
     calibration.add_argument("--out", type=Path, required=True, help="result directory")
-    calibration.add_argument("--dims", type=int, nargs="+", default=[8, 20, 52])
-    calibration.add_argument("--functions", type=int, default=5, help="objectives per dimension")
+    calibration.add_argument(
+        "--dims", type=int, nargs="+", help="default 8 20 52 (--misspecified: 8 20)"
+    )
+    calibration.add_argument(
+        "--functions", type=int, help="objectives per dimension (default 5; --misspecified: 10)"
+    )
     calibration.add_argument(
         "--methods", nargs="+", default=["hci-gibo", "s-hci-gibo"], help="GIBO-family methods"
     )
     calibration.add_argument(
         "--conventions", nargs="+", default=["corrected"], help="default: corrected"
     )
-    calibration.add_argument("--budget", type=int, default=200, help="real evaluations per run")
+    calibration.add_argument(
+        "--budget", type=int, help="real evaluations per run (default 200; --misspecified: 100)"
+    )
+    calibration.add_argument(
+        "--misspecified",
+        action="store_true",
+        help="run the misspecification grid on exact lazily drawn GP objectives instead "
+        "(simtune.experiments.misspecified; docs/synthetic.md)",
+    )
+    calibration.add_argument(
+        "--first-function",
+        type=int,
+        default=0,
+        help="with --misspecified: index of the first objective (default 0; e.g. 100 for "
+        "objectives that no setting was chosen on)",
+    )
+    calibration.add_argument(
+        "--rows",
+        nargs="+",
+        metavar="ROW",
+        help="with --misspecified: the grid rows to run (default all: l0.67 l1 l1.1 l1.25 l1.5 "
+        "f0.5 f2 n0.1 n10 simulator; lN: lengthscales told ×N, fN: signal variance ×N, nN: "
+        "noise variance ×N, simulator: nothing told, fitted from the simulator)",
+    )
+    calibration.add_argument(
+        "--commitment",
+        nargs="+",
+        metavar="RULE",
+        help="with --misspecified: commitment rules to compare, passed to the optimizer as "
+        "given ('default': the optimizer's default; default: only that)",
+    )
     calibration.add_argument("--seeds", type=int, nargs="+", default=[0], help="run seeds")
     calibration.add_argument(
         "--variant",
@@ -156,17 +193,7 @@ def run(args: argparse.Namespace) -> int:
         f"{len(jobs)} jobs -> {args.out}",
         canonical=canonical_job,
     )
-    print(
-        json.dumps(
-            {
-                "total": summary.total,
-                "skipped": summary.skipped,
-                "done": summary.done,
-                "failed": summary.failed,
-                "seconds": round(summary.seconds, 1),
-            }
-        )
-    )
+    print(_summary_json(summary))
     return 1 if summary.failed else 0
 
 
@@ -202,6 +229,14 @@ def _estimate(jobs: list, args: argparse.Namespace) -> int:
 
 def run_calibration(args: argparse.Namespace) -> int:
     """Run (or resume) the calibration jobs, then print and write the report."""
+    if args.misspecified:
+        return _run_misspecified(args)
+    if args.rows is not None or args.commitment is not None:
+        print("error: --rows and --commitment need --misspecified", file=sys.stderr)
+        return 2
+    args.dims = args.dims or [8, 20, 52]
+    args.functions = 5 if args.functions is None else args.functions
+    args.budget = 200 if args.budget is None else args.budget
     from simtune.experiments.calibration import calibration_table, reliability
     from simtune.experiments.metrics import markdown_table
     from simtune.experiments.synthetic import (
@@ -265,3 +300,91 @@ def run_calibration(args: argparse.Namespace) -> int:
     plot_reliability(panels, args.out / "reliability.png")
     print(f"wrote {args.out}/calibration.md and reliability.png", file=sys.stderr)
     return 1 if summary.failed else 0
+
+
+def _run_misspecified(args: argparse.Namespace) -> int:
+    """`bench calibration --misspecified`: run (or resume) the misspecification grid, then print
+    and write calibration.md and reliability.png."""
+    from simtune.experiments.calibration import reliability
+    from simtune.experiments.metrics import markdown_table
+    from simtune.experiments.misspecified import (
+        calibration_rows,
+        jobs_with_paths,
+        plan_misspecified,
+        reliability_panels,
+        run_misspecified,
+    )
+    from simtune.plots.calibration import plot_reliability
+
+    if args.variant != ["default"] or args.conventions != ["corrected"]:
+        print(
+            "error: --variant and --conventions do not apply to --misspecified (it runs the "
+            "corrected convention; compare commitment rules with --commitment)",
+            file=sys.stderr,
+        )
+        return 2
+    commitments = [None if rule == "default" else rule for rule in args.commitment or [None]]
+    try:
+        jobs = plan_misspecified(
+            args.methods,
+            args.dims or [8, 20],
+            10 if args.functions is None else args.functions,
+            100 if args.budget is None else args.budget,
+            rows=args.rows,
+            commitments=commitments,
+            seeds=args.seeds,
+            first=args.first_function,
+        )
+        pairs = jobs_with_paths(jobs, args.out)
+    except ValueError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    summary = run_jobs(run_misspecified, pairs, args, f"{len(pairs)} jobs -> {args.out}")
+    print(
+        _summary_json(summary),
+        file=sys.stderr,
+    )
+    # Only this plan's results: the directory may hold other rows, rules or methods.
+    records = [json.loads(path.read_text()) for _, path in pairs if path.exists()]
+    if not records:
+        print("error: no finished jobs to report", file=sys.stderr)
+        return 1
+    table = markdown_table(calibration_rows(records), digits=3)
+    print(table)
+    lines = [
+        "# Calibration of the HCI commitment under hyperparameter misspecification",
+        "",
+        "Exact GP sample paths (simtune.experiments.misspecified); the optimizer is told the "
+        "true hyperparameters times the row's factors (l: lengthscales, σ_f²: signal and gap "
+        "variance, noise: noise variance), or none ('simulator': fitted from the simulator). "
+        "'improve f': fraction of committed steps with f(θ + s) > f(θ) on the sample path; "
+        "'mean stated': their mean stated probability.",
+        "",
+        table,
+        "## Reliability bins",
+        "",
+    ]
+    by_label: dict[tuple[int, str], list[dict]] = {}
+    for record in records:
+        by_label.setdefault((record["job"]["dim"], record["label"]), []).append(record)
+    for row in calibration_rows(records):
+        bins = reliability(by_label[(row["d"], row["method"])])
+        text = markdown_table(bins, digits=3) if bins else "none"
+        lines += [f"### {row['method']}, d={row['d']}", "", text, ""]
+    (args.out / "calibration.md").write_text("\n".join(lines))
+    plot_reliability(reliability_panels(records), args.out / "reliability.png", legend_each=True)
+    print(f"wrote {args.out}/calibration.md and reliability.png", file=sys.stderr)
+    return 1 if summary.failed else 0
+
+
+def _summary_json(summary: Any) -> str:
+    """The one-line JSON summary of a sweep (counts of jobs and seconds)."""
+    return json.dumps(
+        {
+            "total": summary.total,
+            "skipped": summary.skipped,
+            "done": summary.done,
+            "failed": summary.failed,
+            "seconds": round(summary.seconds, 1),
+        }
+    )

@@ -93,9 +93,7 @@ def add_fancy_arguments(parser: argparse.ArgumentParser) -> None:
         default="fixed",
         help="fixed: the paper's hand-tuned values (default); simulator: fit them on simulator "
         "rollouts before the first real episode (GIBO, HCI-GIBO and S-HCI-GIBO only; their "
-        "trials are labelled METHOD+simulator, and --methods defaults to those three); "
-        "simulator-narrow: the same, narrowing the lengthscales and delta once the real - sim "
-        "pairs show a gap larger than the fitted signal variance (narrow_on_gap)",
+        "trials are labelled METHOD+simulator, and --methods defaults to those three)",
     )
     parser.add_argument("--no-storage", action="store_true", help="no SQLite study store")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")

@@ -251,9 +251,41 @@ def _status(args: argparse.Namespace) -> int:
         print(f"  budget left    {info['budget_left']} of {info['budget']} real evaluations")
     if pending is not None:
         print(f"  pending        query {pending['id']} ({pending['source']}), asked, not told")
+    for line in _robot_model_lines(info.get("robot_model")):
+        print(line)
     if opened:
         print(f"  opened         {opened}")
     return 0
+
+
+def _robot_model_lines(model: dict[str, Any] | None) -> list[str]:
+    """`study status` lines of the robot model: factor (95 % interval) on the stated or
+    fitted value of each hyperparameter, and a warning where the data contradict the prior."""
+    if not model:
+        return []
+
+    def factors(entries: dict[str, dict[str, float]]) -> str:
+        return ", ".join(
+            f"{name} x{e['factor']:.3g} ({e['low']:.3g}-{e['high']:.3g})"
+            for name, e in entries.items()
+            if e["prior_sd"] > 1e-3
+        )
+
+    lines = [f"  robot model    {factors(model['factors'])} (x: on the stated/fitted value, 95 %)"]
+    pairs = model.get("pairs")
+    if pairs:
+        lines.append(
+            f"  real - sim     {pairs['count']} pairs: offset {pairs['offset']:.4g}, "
+            f"{factors(pairs['factors'])}"
+        )
+    contradicted = list(model["contradicted"]) + list((pairs or {}).get("contradicted", []))
+    if contradicted:
+        lines.append(
+            "  warning        the robot data contradict the prior on "
+            + ", ".join(contradicted)
+            + " (more than 2 prior widths from the stated or fitted value)"
+        )
+    return lines
 
 
 def _verify(args: argparse.Namespace) -> int:

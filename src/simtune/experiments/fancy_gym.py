@@ -44,12 +44,10 @@ HYPERPARAMETERS: dict[str, Any] = {
     "noise": 0.01,  # the real system's noise variance (σ = 0.1)
 }
 
-HYPERPARAMETER_SOURCES = ("fixed", "simulator", "simulator-narrow")
+HYPERPARAMETER_SOURCES = ("fixed", "simulator")
 """Where the GIBO family's hyperparameters come from: "fixed" (the paper's hand-tuned values
-above), "simulator" (fitted on simulator rollouts around θ₀ before the first real episode,
-`hyperparameters="simulator"`; docs/hyperparameters.md) or "simulator-narrow" (the same with
-`narrow_on_gap=True`: the lengthscales and δ shrink once the real − sim pairs show a gap
-larger than σ_f²; docs/deviations.md F9)."""
+above) or "simulator" (fitted on simulator rollouts around θ₀ before the first real episode,
+`hyperparameters="simulator"`; docs/hyperparameters.md)."""
 FITTED_METHODS = ("gibo", "hci-gibo", "s-hci-gibo")
 """The methods that can fit their hyperparameters from the simulator."""
 FITTED_KEYS = ("lengthscale", "outputscale", "noise", "delta", "beta")
@@ -132,8 +130,6 @@ def method_config(job: Job, task: Any) -> dict[str, Any]:
         for key in (*FITTED_KEYS, "sim_lengthscale", "sim_outputscale"):
             config.pop(key, None)
         config["hyperparameters"] = "simulator"
-        if job.hyperparameters == "simulator-narrow":
-            config["narrow_on_gap"] = True
     return config
 
 

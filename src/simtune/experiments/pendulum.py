@@ -68,12 +68,6 @@ class PendulumConfig:
     #: constant prior mean of the cost (the optimizers' `mean`): None for 0, or "first" for the
     #: first robot cost c(θ₀) (known after one rollout; robot data only).
     mean: float | str | None = None
-    #: hyperparameters="simulator": narrow the fitted lengthscales and δ once the robot's
-    #: real − sim pairs show a gap larger than σ_f² (the optimizers' `narrow_on_gap`).
-    narrow_on_gap: bool = False
-    #: hyperparameters="simulator": HCI-GIBO's settings keep the robot noise re-estimated from
-    #: the pairs at or above its initial value (the optimizers' `robot_noise_floor`).
-    hci_noise_floor: bool = False
 
     def __post_init__(self) -> None:
         """Store the DMP form under its canonical name (an earlier name such as "reference" is
@@ -129,10 +123,6 @@ class PendulumConfig:
                 "eta": self.eta,
                 "convention": convention,
                 "seed": seed,
-                "narrow_on_gap": self.narrow_on_gap,
-                # Measured on the paper box only for HCI-GIBO, whose model holds the robot's
-                # data alone (docs/hyperparameters.md, step 7).
-                "robot_noise_floor": self.hci_noise_floor and setting_method(setting) == "hci-gibo",
             }
         kwargs: dict[str, Any] = {
             "lengthscale": self.lengthscale,
@@ -162,13 +152,11 @@ class PendulumConfig:
 _FITTED_FIELDS = ("lengthscale", "outputscale", "noise", "sim_lengthscale", "sim_outputscale")
 
 
-def _from_simulator(name: str, dmp: str, **switches: bool) -> PendulumConfig:
+def _from_simulator(name: str, dmp: str) -> PendulumConfig:
     """A configuration with nothing hand-tuned: every kernel value is fitted from the simulator
     (NaN marks the fields the fit replaces)."""
     unset = dict.fromkeys(_FITTED_FIELDS, math.nan)
-    return PendulumConfig(
-        name, **unset, dmp=dmp, hyperparameters="simulator", narrow_on_gap=True, **switches
-    )
+    return PendulumConfig(name, **unset, dmp=dmp, hyperparameters="simulator")
 
 
 _TUNED = PendulumConfig(
@@ -203,14 +191,13 @@ CONFIGS = {
     # estimate and MinUCB's bounds depend on the mean's level (docs/pendulum-results.md).
     "tuned-mean": replace(_TUNED, name="tuned-mean", mean="first"),
     # Zero hand-tuning (issue 14): the kernel hyperparameters, δ and β fitted from the
-    # simulator at 10·d = 240 simulator rollouts before the first robot rollout; the robot's
-    # noise re-estimated from real − sim pairs, and the lengthscales and δ narrowed if those
-    # pairs show a gap larger than σ_f² (it never is here). The published DMP, as `tuned`.
+    # simulator at 10·d = 240 simulator rollouts before the first robot rollout; the robot
+    # model's noise (and S-HCI-GIBO's gap) from the hyperparameter posterior centred on that fit
+    # (docs/deviations.md H11). The published DMP, as `tuned`.
     "simulator": _from_simulator("simulator", dmp="published"),
     # The same with the paper's DMP (normalized, h = 1) and its ±5 box, as `paper`: here the
-    # robot falls where the simulator does not, and the narrowing keeps it up; HCI-GIBO's robot
-    # noise is kept at its initial value or above.
-    "paper-simulator": _from_simulator("paper-simulator", dmp="normalized", hci_noise_floor=True),
+    # robot falls where the simulator does not.
+    "paper-simulator": _from_simulator("paper-simulator", dmp="normalized"),
 }
 DEFAULT_CONFIG = "tuned"
 
@@ -290,20 +277,21 @@ def run_trial(job_dict: dict[str, Any]) -> dict[str, Any]:
                 "committed": u.committed,
                 "probability": u.probability,
                 "theta": u.theta.tolist(),
+                # Whether this update evaluated θ* on the robot (the trade-off figure counts it).
+                "incumbent": u.incumbent,
             }
             for u in optimizer.updates
         ],
         "seconds": trial.seconds,
         # hyperparameters="simulator": the fitted prior, the last robot-noise estimate and the
-        # factor by which the robot's pairs narrowed the lengthscales and δ (narrow_on_gap).
+        # hyperparameter posterior's factors on the fitted values.
         **(
             {
                 "prior": optimizer.prior.to_dict(),
                 "robot_noise": optimizer.noise,
-                "trust_scale": optimizer.trust_scale,
-                "gap_estimate": None
-                if optimizer.gap_estimate is None
-                else asdict(optimizer.gap_estimate),
+                "robot_model": None
+                if optimizer.hyperposterior is None
+                else optimizer.hyperposterior.summary(),
             }
             if getattr(optimizer, "prior", None) is not None
             else {}

@@ -48,8 +48,8 @@ class TrialRecord:
         seconds: wall time of this call (a resumed trial counts only the resumed part).
         config: the optimizer's configuration (or the baseline's settings).
         stop_reason: why the run ended.
-        trust_scale: with hyperparameters="simulator", the factor by which the robot's real − sim
-            pairs narrowed the fitted lengthscales and δ (1: not narrowed; `narrow_on_gap`).
+        robot_model: for the GIBO family, the hyperparameter posterior's factors on the stated
+            (or simulator-fitted) values at the end of the run (`HyperPosterior.summary`).
     """
 
     method: str
@@ -61,7 +61,7 @@ class TrialRecord:
     seconds: float
     config: dict[str, Any] = field(default_factory=dict)
     stop_reason: str = "budget"
-    trust_scale: float | None = None
+    robot_model: dict[str, Any] | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON types."""
@@ -180,7 +180,8 @@ def run_trial(
     )
     record.n_sim = trial.result.n_sim
     record.stop_reason = trial.result.stop_reason
-    record.trust_scale = getattr(trial.optimizer, "trust_scale", None)
+    hyper = getattr(trial.optimizer, "hyperposterior", None)
+    record.robot_model = None if hyper is None else hyper.summary()
     return record
 
 

@@ -14,7 +14,7 @@ With one source and no gaps this is the single-source model of GIBO (paper eq. m
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
@@ -72,7 +72,9 @@ class MultiSourceDerivativeGP:
         kernel: K_f, shared by all sources.
         noise: noise variance per source, `S` values (a scalar means one value for all sources).
         gaps: source index → gap kernel K_s added on pairs where both points come from source s.
-        mean: constant prior mean m of f (the gaps have zero mean).
+        mean: constant prior mean m of f.
+        offsets: source index → constant added to the prior mean of that source (the gap's
+            mean: f_s = f + g_s with E[g_s] = offset); none by default (zero-mean gaps).
         target: source whose function/gradient the posteriors describe.
         n_sources: number of sources S (inferred from `noise`, `gaps` and the data if omitted).
     """
@@ -87,10 +89,19 @@ class MultiSourceDerivativeGP:
         noise: float | Any,
         gaps: Mapping[int, SEKernel] | None = None,
         mean: float = 0.0,
+        offsets: Mapping[int, float] | None = None,
         target: int = 0,
         n_sources: int | None = None,
     ) -> None:
         self.kernel = kernel
+        self.target = int(target)
+        self.offsets: dict[int, float] = {
+            int(k): float(v) for k, v in (offsets or {}).items() if float(v) != 0.0
+        }
+        if not all(math.isfinite(v) for v in self.offsets.values()):
+            raise ValueError(f"offsets must be finite, got {self.offsets}")
+        if self.target in self.offsets:
+            raise ValueError("the target source has no offset (its level is `mean`)")
         self.gaps: dict[int, SEKernel] = dict(gaps or {})
         self.mean = float(mean)
         self.target = int(target)
@@ -103,7 +114,13 @@ class MultiSourceDerivativeGP:
             if s.numel() != x.shape[0]:
                 raise ShapeError(f"train_source has {s.numel()} entries for {x.shape[0]} inputs")
         noise_t = as_float64(noise).reshape(-1)
-        needed = max([self.target, *self.gaps.keys(), *(s.tolist() or [0])], default=0) + 1
+        needed = (
+            max(
+                [self.target, *self.gaps.keys(), *self.offsets.keys(), *(s.tolist() or [0])],
+                default=0,
+            )
+            + 1
+        )
         count = n_sources if n_sources is not None else max(needed, noise_t.numel())
         if noise_t.numel() == 1:
             noise_t = noise_t.expand(count).clone()
@@ -140,6 +157,7 @@ class MultiSourceDerivativeGP:
             "train_source",
             "_factor",
             "_alpha",
+            "offsets",
         )
     )
 
@@ -152,7 +170,7 @@ class MultiSourceDerivativeGP:
         unknown = set(self.__dict__) - self._STATE_FIELDS
         if unknown:
             raise TypeError(f"{type(self).__name__} has attributes no snapshot keeps: {unknown}")
-        return {
+        state = {
             "class": type(self).__name__,
             "kernel": _kernel_state(self.kernel),
             "gaps": [[int(k), _kernel_state(v)] for k, v in self.gaps.items()],
@@ -168,6 +186,9 @@ class MultiSourceDerivativeGP:
             # later products round differently on another layout.
             "layout": {name: _layout(getattr(self, name)) for name in ("train_X", "_factor")},
         }
+        if self.offsets:  # absent when there are none, as in states written before offsets
+            state["offsets"] = [[k, v] for k, v in sorted(self.offsets.items())]
+        return state
 
     @classmethod
     def from_state(cls, state: Mapping[str, Any]) -> MultiSourceDerivativeGP:
@@ -209,19 +230,111 @@ class MultiSourceDerivativeGP:
             train_source=s,
             _factor=factor,
             _alpha=alpha,
+            offsets={int(k): float(v) for k, v in state.get("offsets", [])},
         )
+        if any(not 0 <= k < noise.numel() for k in model.offsets):
+            raise ValueError("model state has an offset for a source out of range")
         return model
 
     # ------------------------------------------------------------------ construction helpers
-    def with_mean(self, mean: float) -> MultiSourceDerivativeGP:
-        """The same model with constant prior mean `mean` (same data and factor)."""
+    def with_mean(
+        self, mean: float, offsets: Mapping[int, float] | None = None
+    ) -> MultiSourceDerivativeGP:
+        """The same model with constant prior mean `mean` (and, if given, these per-source
+        offsets; otherwise the current ones), same data and factor."""
         if not math.isfinite(mean):
             raise ValueError(f"mean must be finite, got {mean!r}")
         clone = object.__new__(type(self))
         clone.__dict__.update(self.__dict__)
         clone.mean = float(mean)
+        if offsets is not None:
+            clone.offsets = {int(k): float(v) for k, v in offsets.items() if float(v) != 0.0}
+            if any(not 0 <= k < self.n_sources or k == self.target for k in clone.offsets):
+                raise ValueError(f"offset for a source out of range: {sorted(clone.offsets)}")
         clone._alpha = clone._solve_alpha()
         return clone
+
+    def rebuild(self, **changes: Any) -> MultiSourceDerivativeGP:
+        """A model on the same data with some of kernel, noise, gaps, mean, offsets changed
+        (refactorized)."""
+        unknown = set(changes) - {"kernel", "noise", "gaps", "mean", "offsets"}
+        if unknown:
+            raise TypeError(f"rebuild() got unexpected settings {sorted(unknown)}")
+        settings: dict[str, Any] = {
+            "kernel": self.kernel,
+            "noise": self.noise,
+            "gaps": self.gaps,
+            "mean": self.mean,
+            "offsets": self.offsets,
+        }
+        settings.update(changes)
+        return MultiSourceDerivativeGP(
+            self.train_X,
+            self.train_Y,
+            self.train_source,
+            target=self.target,
+            n_sources=self.n_sources,
+            **settings,
+        )
+
+    def estimable_offsets(self, sources: Sequence[int]) -> list[int]:
+        """The sources of `sources` whose offset the data identify: those with data, and only
+        when the target has data too (else the mean and an offset are confounded)."""
+        if self.target in sources:
+            raise ValueError("the target source has no offset (its level is the mean)")
+        if not bool((self.train_source == self.target).any()):
+            return []
+        return [int(k) for k in sources if bool((self.train_source == int(k)).any())]
+
+    def mean_basis(self, sources: Sequence[int] = ()) -> Tensor:
+        """`n x (1 + m)` basis of the constant mean and of the offsets the data identify
+        (:meth:`estimable_offsets`)."""
+        columns = [torch.ones(self.n, dtype=DTYPE)]
+        columns += [(self.train_source == k).to(DTYPE) for k in self.estimable_offsets(sources)]
+        return torch.stack(columns, dim=1)
+
+    def level_precisions(self, sources: Sequence[int], level_sd: float) -> Tensor:
+        """Prior precisions of the mean and of each estimable offset of `sources`: the mean
+        ~ N(centre, (level_sd·σ_f)²) and each offset ~ N(0, (level_sd·σ_g)²), σ_g² that
+        source's gap variance (σ_f² without a gap); 0 (a flat prior) for level_sd = inf."""
+        present = self.estimable_offsets(sources)
+        if not level_sd > 0:
+            raise ValueError(f"level_sd must be positive (inf: flat), got {level_sd}")
+        if math.isinf(level_sd):
+            return torch.zeros(1 + len(present), dtype=DTYPE)
+        variances = [self.kernel.outputscale] + [
+            self.gaps[k].outputscale if k in self.gaps else self.kernel.outputscale for k in present
+        ]
+        return 1.0 / (level_sd**2 * torch.as_tensor(variances, dtype=DTYPE))
+
+    def gls_mean(
+        self, sources: Sequence[int] = (), level_sd: float = math.inf, centre: float = 0.0
+    ) -> tuple[float, dict[int, float]]:
+        """Estimate of the constant mean (and the offsets of `sources`) under this model's
+        covariance A: the posterior mean β = (HᵀA⁻¹H + P)⁻¹ (HᵀA⁻¹y + P c) of the levels
+        under the prior of :meth:`level_precisions` (centre c: `centre` for the mean, 0 for the
+        offsets); with level_sd = inf (P = 0) the generalized-least-squares estimate
+        (HᵀA⁻¹H)⁻¹ HᵀA⁻¹y.
+
+        Offsets the data do not identify are 0 (:meth:`estimable_offsets`). With no data the
+        current mean and offsets are returned.
+        """
+        if self.n == 0:
+            return self.mean, dict(self.offsets)
+        present = self.estimable_offsets(sources)
+        basis = self.mean_basis(sources)
+        precision = self.level_precisions(sources, level_sd)
+        centres = torch.zeros(len(present) + 1, dtype=DTYPE)
+        centres[0] = float(centre)
+        whitened_basis = torch.linalg.solve_triangular(self._factor, basis, upper=False)
+        whitened_y = torch.linalg.solve_triangular(
+            self._factor, self.train_Y.reshape(-1, 1), upper=False
+        )
+        gram = whitened_basis.T @ whitened_basis + torch.diag(precision)
+        right = whitened_basis.T @ whitened_y + (precision * centres).reshape(-1, 1)
+        beta = torch.linalg.solve(gram, right).reshape(-1)
+        offsets = {k: float(b) for k, b in zip(present, beta[1:].tolist(), strict=True)}
+        return float(beta[0]), offsets
 
     def _replace_data(
         self, x: Tensor, y: Tensor, s: Tensor, factor: Tensor
@@ -232,10 +345,17 @@ class MultiSourceDerivativeGP:
         clone._alpha = clone._solve_alpha()
         return clone
 
+    def _prior_means(self) -> Tensor:
+        """Prior mean of each observation: the mean plus its source's offset."""
+        means = torch.full((self.n,), self.mean, dtype=DTYPE)
+        for source, offset in self.offsets.items():
+            means = means + offset * (self.train_source == source).to(DTYPE)
+        return means
+
     def _solve_alpha(self) -> Tensor:
         if self.n == 0:
             return torch.zeros(0, dtype=DTYPE)
-        centred = (self.train_Y - self.mean).reshape(-1, 1)
+        centred = (self.train_Y - self._prior_means()).reshape(-1, 1)
         return torch.cholesky_solve(centred, self._factor).reshape(-1)
 
     # ------------------------------------------------------------------ properties
@@ -320,11 +440,12 @@ class MultiSourceDerivativeGP:
         source = self._check_source(source)
         s = torch.full((x.shape[0],), source, dtype=torch.long)
         prior_var = torch.full((x.shape[0],), self.prior_variance(source), dtype=DTYPE)
+        level = self.mean + self.offsets.get(source, 0.0)
         if self.n == 0:
-            return FunctionPosterior(torch.full_like(prior_var, self.mean), prior_var)
+            return FunctionPosterior(torch.full_like(prior_var, level), prior_var)
         cross = self.covariance(self.train_X, self.train_source, x, s)
         whitened = torch.linalg.solve_triangular(self._factor, cross, upper=False)
-        mean = self.mean + cross.T @ self._alpha
+        mean = level + cross.T @ self._alpha
         return FunctionPosterior(mean, (prior_var - whitened.square().sum(0)).clamp_min(0.0))
 
     def difference_posterior(self, start: Any, ends: Any) -> FunctionPosterior:

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
 from typing import Any, ClassVar
 
@@ -32,6 +32,7 @@ from simtune.acquisition.optimize import Maximum, maximize
 from simtune.hci import CONVENTIONS, CommitmentRule
 from simtune.models.fitting import hyperpriors_of
 from simtune.models.gp import MultiSourceDerivativeGP
+from simtune.models.hyperposterior import standard_normals
 from simtune.models.kernels import DTYPE, SEKernel, as_float64
 from simtune.optimizers.base import (
     Observation,
@@ -130,6 +131,7 @@ class GIBOConfig(OptimizerConfig):
     outputscale: float | None = None
     noise: float | None = None
     mean: float | str | None = None
+    mean_sd: float | None = None
     bounds: Any = None
     eta: float | Mapping[int, float] = 0.25
     delta: float | None = None
@@ -146,8 +148,7 @@ class GIBOConfig(OptimizerConfig):
     evaluate_incumbent: bool | None = None
     prior_design: int | None = None
     prior_radius: Any = None
-    narrow_on_gap: bool = False
-    robot_noise_floor: bool = False
+    hyperprior: Mapping[str, Any] | None = None
 
     def __post_init__(self) -> None:
         check_direction(self.direction)
@@ -164,8 +165,8 @@ class GIBOConfig(OptimizerConfig):
             raise ValueError(
                 "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
             )
-        if isinstance(self.mean, str) and not self.mean_from_first:
-            raise ValueError(f"mean must be a number or 'first', got {self.mean!r}")
+        if isinstance(self.mean, str) and self.mean not in ("first", "gls"):
+            raise ValueError(f"mean must be a number, 'first' or 'gls', got {self.mean!r}")
         if from_sim:
             if self.prior_design is not None and int(self.prior_design) < 2:
                 raise ValueError(f"prior_design must be at least 2, got {self.prior_design}")
@@ -174,22 +175,21 @@ class GIBOConfig(OptimizerConfig):
                 f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
                 "fit it from the simulator)"
             )
-        elif (
-            self.prior_design is not None
-            or self.prior_radius is not None
-            or self.narrow_on_gap
-            or self.robot_noise_floor
+        elif self.prior_design is not None or self.prior_radius is not None:
+            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
+        if self.mean_sd is not None and not (
+            math.isfinite(float(self.mean_sd)) and float(self.mean_sd) >= 0
         ):
             raise ValueError(
-                "prior_design, prior_radius, narrow_on_gap and robot_noise_floor need "
-                "hyperparameters='simulator'"
+                f"mean_sd must be a finite width >= 0 (mean='gls' for a flat prior), "
+                f"got {self.mean_sd!r}"
             )
-        for name in ("narrow_on_gap", "robot_noise_floor"):
-            if not isinstance(getattr(self, name), bool):
-                raise TypeError(f"{name} must be True or False, got {getattr(self, name)!r}")
-        if self.mean is not None and not self.mean_from_first:
+        if self.mean_sd is not None and isinstance(self.mean, str) and self.mean == "gls":
+            raise ValueError("mean='gls' is a flat prior on the mean; it takes no mean_sd")
+        if self.mean is not None and not isinstance(self.mean, str):
             if not math.isfinite(float(self.mean)):
                 raise ValueError(f"mean must be finite, got {self.mean!r}")
+        self.resolved_hyperprior()
         if self.delta is not None and not (math.isfinite(self.delta) and self.delta > 0):
             raise ValueError(f"delta must be a positive finite half-width, got {self.delta}")
         if int(self.num_restarts) < 1 or int(self.raw_samples) < 1:
@@ -214,6 +214,27 @@ class GIBOConfig(OptimizerConfig):
     def mean_from_first(self) -> bool:
         """Whether the prior mean is the first robot value (mean="first")."""
         return isinstance(self.mean, str) and self.mean == "first"
+
+    @property
+    def resolved_mean_sd(self) -> float:
+        """`mean_sd` with its default (GIBO: 0, the mean is fixed); inf for mean="gls"."""
+        if isinstance(self.mean, str) and self.mean == "gls":
+            return math.inf
+        return 0.0 if self.mean_sd is None else float(self.mean_sd)
+
+    @property
+    def mean_estimated(self) -> bool:
+        """Whether the constant mean (and the offsets) is estimated from the data."""
+        return self.resolved_mean_sd > 0
+
+    def resolved_hyperprior(self) -> Any:
+        """The :class:`~simtune.models.hyperposterior.Hyperprior` of the "marginal" rule."""
+        from simtune.models.hyperposterior import Hyperprior
+
+        try:
+            return Hyperprior.create(None if self.hyperprior is None else dict(self.hyperprior))
+        except TypeError as error:
+            raise ValueError(str(error)) from None
 
     @property
     def incumbent_evaluated(self) -> bool:
@@ -273,10 +294,20 @@ class HCIGIBOConfig(GIBOConfig):
 
     @property
     def rule(self) -> str:
-        """The commitment rule (default: "heuristic" in the reference convention, else "exact")."""
+        """The commitment rule (default: "heuristic" in the reference convention, else
+        "marginal")."""
         if self.commitment is not None:
             return self.commitment
-        return "heuristic" if self._reference else "exact"
+        return "heuristic" if self._reference else "marginal"
+
+    @property
+    def resolved_mean_sd(self) -> float:
+        # A mean not stated (0, or the simulator fit's) is a prior centre with width σ_f for
+        # the commitment's methods (docs/deviations.md H12); a stated mean is known exactly,
+        # and the reference convention keeps the published fixed zero mean.
+        if self.mean_sd is None and (self.mean is None or self.mean_from_first):
+            return 0.0 if self._reference else 1.0
+        return super().resolved_mean_sd
 
     def commitment_rule(self) -> CommitmentRule:
         """The commitment rule these settings describe."""
@@ -321,9 +352,18 @@ class GIBO(Optimizer):
             hyperparameters="simulator").
         outputscale: signal variance σ_f².
         noise: observation noise variance σ_n².
-        mean: constant prior mean of f (in the user's direction), or "first": the value of the
+        mean: constant prior mean of f (in the user's direction); "first": the value of the
             first real evaluation (the robot's cost at x0, known after one rollout), for methods
-            whose rule depends on the level of the prior mean (e.g. MinUCB's bounds).
+            whose rule depends on the level of the prior mean (e.g. MinUCB's bounds); "gls":
+            the generalized-least-squares estimate 1ᵀA⁻¹y / 1ᵀA⁻¹1 on the current data (and
+            each simulator's constant offset with it), re-estimated after every evaluation.
+            `mean` is the prior centre of the level when `mean_sd` > 0.
+        mean_sd: prior standard deviation of the constant mean in units of σ_f (and of each
+            simulator's offset in units of its gap's σ_g): the levels are estimated from the
+            data under N(mean, (mean_sd·σ_f)²) and their uncertainty enters the commitment;
+            0: the mean is known exactly. Default 0 for GIBO and its peers and for a stated
+            `mean`; 1 for HCI-GIBO and S-HCI-GIBO in the corrected convention when `mean` is
+            not stated or "first" (docs/deviations.md H12).
         eta: step size η, or a schedule {update index: η} (the last key ≤ index applies).
         delta: half-width of the local query box θ* ± δ (default 0.2; with
             hyperparameters="simulator", 0.5 × the mean fitted lengthscale).
@@ -337,23 +377,19 @@ class GIBO(Optimizer):
             (source "sim", role "prior") at a space-filling design of `prior_design` points
             (default 10·d) in the bounds (or x0 ± `prior_radius`), fit lengthscale, outputscale,
             noise and mean by MAP (:mod:`simtune.models.prior`), and after every real
-            evaluation ask the simulator at the same θ (role "pair", not added to the model) to
-            re-estimate the robot's noise (and S-HCI-GIBO's gap variance) from real − sim
-            differences. Values given explicitly (lengthscale, outputscale, noise, mean, delta)
-            override the fitted ones.
+            evaluation ask the simulator at the same θ (role "pair", not added to the model; the
+            real − sim pairs are kept for reports); the robot's noise (and S-HCI-GIBO's gap
+            variance) then follow the hyperparameter posterior (`hyperprior`). Values given
+            explicitly (lengthscale, outputscale, noise, mean, delta) override the fitted ones.
         prior_design: simulator runs of the prior design (hyperparameters="simulator").
         prior_radius: half-width around x0 restricting the prior design region.
-        narrow_on_gap: with hyperparameters="simulator", shrink the fitted lengthscales and δ
-            (never grow them back) once the gap variance fitted from the robot's real − sim
-            pairs exceeds σ_f²: by √(σ_f²/gap), so that a step's predicted change of f counts
-            the robot's own variation (default False; the pendulum's `simulator` and
-            `paper-simulator` configurations turn it on; docs/deviations.md F9). The first
-            one or two pairs already decide it; the noise refinement waits for three.
-        robot_noise_floor: with hyperparameters="simulator", keep the robot noise that the
-            pairs re-estimate at or above its initial value max(σ_n² of the simulator,
-            1e-3·σ_f²), so that a noiseless-looking robot is not interpolated exactly (default
-            False; HCI-GIBO's settings of the pendulum's `paper-simulator` configuration turn
-            it on; docs/deviations.md F10).
+        hyperprior: widths of the hyperparameter posterior's prior (a mapping of
+            :class:`~simtune.models.hyperposterior.Hyperprior` fields: lengthscale, outputscale,
+            noise, gap, samples): how far the stated or fitted kernel scale, signal variance,
+            robot noise and gap variance may be off. With hyperparameters="simulator" the point
+            model's robot noise (and gap variance) is its posterior mode after every robot
+            evaluation; the "marginal" commitment averages over its draws (docs/deviations.md
+            H11).
         hyperpriors: MAP hyperpriors (see :mod:`simtune.models.fitting`).
         num_restarts: L-BFGS-B starts for the acquisition.
         raw_samples: Sobol samples scored to pick the starts.
@@ -381,10 +417,14 @@ class GIBO(Optimizer):
         self._setup(x0, c)
         from_sim = c.hyperparameters == "simulator"
         self._mean_from_first = c.mean_from_first
+        #: Whether the constant mean (and the gaps' offsets) is re-estimated from the data,
+        #: and the prior width of those levels in units of σ_f (σ_g); inf: flat (GLS).
+        self._estimate_mean = c.mean_estimated
+        self._level_sd = c.resolved_mean_sd
         self._given = {
             name: getattr(c, name)
             for name in ("lengthscale", "outputscale", "noise", "mean", "delta")
-            if getattr(c, name) is not None and not (name == "mean" and c.mean_from_first)
+            if getattr(c, name) is not None and not (name == "mean" and isinstance(c.mean, str))
         }
         if from_sim:
             self._setup_prior(c.prior_design, c.prior_radius)
@@ -392,7 +432,7 @@ class GIBO(Optimizer):
         lengthscale = 1.0 if c.lengthscale is None else c.lengthscale
         outputscale = 1.0 if c.outputscale is None else c.outputscale
         noise = 0.01 if c.noise is None else c.noise
-        mean = 0.0 if c.mean is None or c.mean_from_first else c.mean
+        mean = 0.0 if c.mean is None or isinstance(c.mean, str) else c.mean
         self.convention = c.convention
         self.kernel = SEKernel.create(lengthscale, outputscale, self.dim)
         self.noise = float(noise)
@@ -409,6 +449,20 @@ class GIBO(Optimizer):
         self.num_restarts = int(c.num_restarts)
         self.raw_samples = int(c.raw_samples)
         self.commitment: CommitmentRule | None = None
+        #: The hyperparameter posterior of the last "marginal" commitment check (None before).
+        self.hyperposterior: Any = None
+        self._hyper_cache: tuple[Any, Any] | None = None
+        #: The stated hyperparameters (the hyperprior's centre) when the point model moved away
+        #: from them (hyperparameters="simulator"); None: the model's own.
+        self._centre: dict[str, Any] | None = None
+        self._contradicted: set[str] = set()
+        self._hyperprior = c.resolved_hyperprior()
+        self._hyperprior_base = self._hyperprior
+        #: The real − sim pairs' gap posterior (hyperparameters="simulator"; None before).
+        self.pair_estimate: Any = None
+        self._normals = standard_normals(self._hyperprior.samples, int(c.seed), self.dim)
+        #: Width of each lengthscale's own log factor in the hyperparameter posterior's draws.
+        self._ard_sd = np.full(self.dim, float(self._hyperprior.ard))
         self.evaluate_incumbent = c.incumbent_evaluated
         self.step_halvings = 0
         self.uncommitted = "step"
@@ -495,11 +549,11 @@ class GIBO(Optimizer):
     def _after_incumbent(self, record: UpdateRecord) -> Routine:
         self._refine()
         self._refit()
-        # The check before the first query still sees `_at_cap` of the previous update: after an
-        # update that reached its query cap, this check also accepts a shorter step (as in the
-        # measured runs of docs/synthetic-results.md; docs/deviations.md H8).
-        committed = self.convention == "corrected" and self._commits(record)
+        # Each update starts below its query cap: before the first query only the full step
+        # commits (docs/deviations.md H8; the flag is no longer carried over from the previous
+        # update).
         self._at_cap = False
+        committed = self.convention == "corrected" and self._commits(record)
         self._gathering = _Gathering(committed=committed)
         yield from self._gather(record, self._gathering)
         self._finish(record)
@@ -674,12 +728,8 @@ class GIBO(Optimizer):
         if not self.simulator_names:
             self.simulator_names = ("sim",)
         self.prior = None
-        self.gap_estimate = None
         self._pairs: list[tuple[np.ndarray, float, float]] = []
         self._refined_pairs = 0
-        self._noise_warned = False
-        #: Factor on the fitted lengthscales and δ set by the robot's pairs (1: not narrowed).
-        self.trust_scale = 1.0
 
     @property
     def _prior_source(self) -> str:
@@ -702,6 +752,22 @@ class GIBO(Optimizer):
         prior = replace(fitted, mean=self._sign * fitted.mean)
         self.prior = prior
         self._install_prior(prior)
+        if "noise" not in self._given:
+            self._hyperprior = replace(self._hyperprior, noise=self._hyperprior.fitted_noise)
+        self._hyperprior_base = self._hyperprior
+        if "lengthscale" not in self._given:
+            # How far each fitted lengthscale may be off, by the simulator data's own Fisher
+            # information: the hyperparameter posterior's draws spread each one by as much.
+            from simtune.models.hyperposterior import ard_uncertainty
+
+            fit_sd = ard_uncertainty(
+                design,
+                values,
+                self.kernel.lengthscale.numpy(),
+                self.kernel.outputscale,
+                prior.sim_noise,
+            )
+            self._ard_sd = np.sqrt(self._ard_sd**2 + fit_sd**2)
 
     def _install_prior(self, prior: Any) -> None:
         """Use the fitted prior wherever the user gave no value (mean in the user's direction)."""
@@ -710,11 +776,24 @@ class GIBO(Optimizer):
         outputscale = given.get("outputscale", prior.outputscale)
         self.kernel = SEKernel.create(lengthscale, outputscale, self.dim)
         self.noise = float(given.get("noise", prior.robot_noise))
-        self._initial_noise = self.noise
+        self._fitted_noise = self.noise
         self._initial_gap = prior.gap_outputscale
         self.prior_mean = float(given.get("mean", prior.mean))
         self.delta = float(given.get("delta", prior.delta))
         self.model = self._empty_model()
+        # The hyperparameter posterior stays centred on these values while `_refine` moves the
+        # point model's noise and gap.
+        self._fitted_delta = self.delta
+        self._fitted_model = {
+            "kernel": self.model.kernel,
+            "noise": self.model.noise.clone(),
+            "gaps": dict(self.model.gaps),
+        }
+        self._centre = {
+            "kernel": self.model.kernel,
+            "noise": self.model.noise.clone(),
+            "gaps": dict(self.model.gaps),
+        }
 
     def _pair(self, observation: Observation) -> Routine:
         """Ask the simulator at a θ just evaluated on the robot (data for the gap and noise)."""
@@ -723,141 +802,183 @@ class GIBO(Optimizer):
         self._pairs.append((np.array(observation.theta), observation.value, sim.value))
 
     def _refine(self) -> None:
-        """Re-estimate the robot noise (and gap variance) from real − sim pairs.
-
-        With `narrow_on_gap`, the first one or two pairs already decide the narrowing (their
-        gap estimate changes nothing else); the noise and the gap variance wait for 3 pairs.
-        """
+        """The robot model from the real − sim pairs (hyperparameters="simulator";
+        docs/deviations.md H11): the robot noise (and S-HCI-GIBO's gap variance) at the mode of
+        the pairs' gap posterior (:func:`~simtune.models.hyperposterior.pair_posterior`: a GP
+        on real − sim with a constant offset, the fitted values as its prior), and the
+        hyperparameter posterior of the commitment re-centred on them with the pairs'
+        uncertainty as its widths. It replaces the earlier switches `narrow_on_gap` and
+        `robot_noise_floor`: an offset or white noise between robot and simulator moves the
+        offset and the noise, never the lengthscales or δ, and the hyperprior bounds how far a
+        few pairs can move the noise."""
         if self.hyperparameters != "simulator" or len(self._pairs) == self._refined_pairs:
             return
-        from simtune.models.prior import repeat_variance
+        from simtune.models.hyperposterior import pair_posterior
 
         self._refined_pairs = len(self._pairs)
-        if len(self._pairs) < 3:
-            # On the pendulum's paper box the first robot query already lands where the robot
-            # falls and the simulator does not; waiting for 3 pairs let HCI-GIBO walk several
-            # free updates into that region (docs/hyperparameters.md, step 6).
-            if self.settings.narrow_on_gap:
-                early = self._fit_gap(self._pairs, repeats=None)
-                self._narrow_on_gap(early.outputscale, early.pairs)
+        if len(self._pairs) < 2:
             return
-        reals = [(p[0], p[1]) for p in self._pairs]
-        repeats = repeat_variance([t for t, _ in reals], [v for _, v in reals])
-        estimate = self._fit_gap(self._pairs[-10 * self.dim :], repeats=repeats)
-        self.gap_estimate = estimate
-        if "noise" in self._given:
-            noise = float(self.model.noise[REAL])
-        elif self.settings.robot_noise_floor:
-            noise = max(estimate.robot_noise, self._initial_noise)
-        else:
-            noise = estimate.robot_noise
-        ratio = estimate.robot_noise / self._initial_noise
-        if (
-            not self._noise_warned
-            and (ratio > 10 or ratio < 0.1)
-            and len(self._pairs) >= max(10, self.dim)
-        ):
-            import warnings
-
-            from simtune.models.prior import PriorWarning
-
-            self._noise_warned = True
-            warnings.warn(
-                f"the robot's noise variance estimated from {estimate.pairs} real - sim pairs "
-                f"({estimate.robot_noise:.3g}) is {ratio:.3g} times the "
-                f"{'stated' if 'noise' in self._given else 'initial'} {self._initial_noise:.3g}",
-                PriorWarning,
-                stacklevel=2,
-            )
-        self._apply_refinement(noise, estimate.outputscale)
-        if self.settings.narrow_on_gap:
-            self._narrow_on_gap(estimate.outputscale, estimate.pairs)
-
-    def _fit_gap(self, pairs: Sequence[tuple[np.ndarray, float, float]], repeats: Any) -> Any:
-        """`fit_gap` on (θ, real, sim) pairs, with the optimizer's gap lengthscales and the
-        priors centred on the initial values (the same prior at every refit)."""
-        from simtune.models.prior import fit_gap
-
+        pairs = self._pairs[-10 * self.dim :]
         gap_kernel = self._gap_kernel()
-        return fit_gap(
+        lengthscale = (gap_kernel if gap_kernel is not None else self.kernel).lengthscale
+        sim_noise = self.prior.sim_noise if self.prior is not None else 0.0
+        base = self._hyperprior_base
+        posterior = pair_posterior(
             np.stack([p[0] for p in pairs]),
             np.array([p[1] - p[2] for p in pairs]),
-            gap_kernel.lengthscale.numpy() if gap_kernel is not None else self.lengthscale,
-            outputscale=self._initial_gap,
-            noise=self._initial_noise,
-            sim_noise=self.prior.sim_noise if self.prior is not None else 0.0,
-            repeats=repeats,
+            lengthscale.numpy(),
+            self._initial_gap,
+            self._fitted_noise + sim_noise,
+            gap_width=base.gap,
+            noise_width=base.noise if "noise" in self._given else base.fitted_noise,
         )
-
-    def _narrow_on_gap(self, gap_outputscale: float, pairs: int) -> None:
-        """Shrink the lengthscales and δ when the robot varies more than the simulator.
-
-        The fitted prior describes the simulator. Once the robot's pairs say that real − sim
-        varies more than the simulator itself (gap variance above σ_f²), a step sized by the
-        simulator's lengthscales changes the robot's f by more than the model expects (on the
-        pendulum with the paper's box, into falls the simulator never has). Scaling l and δ
-        by √(σ_f²/gap) keeps the predicted change per step, σ² ‖s/l‖², at the simulator's. The
-        scale only shrinks, so a later, milder gap estimate does not widen the search again.
-        """
-        signal = float(self.model.kernel.outputscale)
-        if not gap_outputscale > signal:
-            return
-        scale = math.sqrt(signal / gap_outputscale)
-        if scale >= self.trust_scale:
-            return
-        factor = scale / self.trust_scale
-        if self.trust_scale == 1.0:
-            import warnings
-
-            from simtune.models.prior import PriorWarning
-
-            warnings.warn(
-                f"the gap variance fitted from {pairs} real - sim pairs ({gap_outputscale:.3g}) "
-                f"exceeds the simulator's signal variance ({signal:.3g}): the robot varies more "
-                f"than the simulator, so the lengthscales and delta are narrowed to {scale:.3g}x "
-                "the fitted ones (narrow_on_gap)",
-                PriorWarning,
-                stacklevel=2,
-            )
-        self.trust_scale = scale
+        self.pair_estimate = posterior
+        fitted = self._fitted_model
+        floor = 1e-6 * fitted["kernel"].outputscale
+        noise = max((self._fitted_noise + sim_noise) * posterior.factor("noise") - sim_noise, floor)
+        if "noise" in self._given:
+            noise = float(fitted["noise"][REAL])
+        gap = self._initial_gap * posterior.factor("outputscale")
+        # The hyperparameter posterior of the robot model starts from the fit with the pairs'
+        # noise and gap, as wide as the pairs leave those (at least a quarter of a log unit).
+        spread = posterior.summary()
+        noise_vector = fitted["noise"].clone()
+        noise_vector[REAL] = noise
+        self._centre = {
+            "kernel": fitted["kernel"],
+            "noise": noise_vector,
+            "gaps": self._refined_gaps(fitted["gaps"], gap, 1.0),
+        }
+        self._hyperprior = replace(
+            self._hyperprior,
+            noise=max(0.25, math.log(spread["noise"]["high"] / spread["noise"]["factor"]) / 1.96)
+            if "noise" not in self._given
+            else self._hyperprior.noise,
+            gap=max(
+                0.25,
+                math.log(spread["outputscale"]["high"] / spread["outputscale"]["factor"]) / 1.96,
+            ),
+        )
+        self._hyper_cache = None
+        self._warn_if_contradicted(posterior, {"outputscale": "gap variance", "noise": "noise"})
+        # The point model keeps the fit's lengthscales and signal variance unless the robot's
+        # data reject them: then it takes the factor nearest 1 that the posterior's 95 %
+        # interval admits (a robot that is rougher or varies more than the simulator narrows
+        # the steps and δ only as far as its data demand; an offset or noise does not). δ and
+        # β follow. The noise and the gap are the posterior mode. Values the user gave stay.
+        hyper = self._hyperposterior()
+        length = 1.0 if "lengthscale" in self._given else hyper.supported_factor("lengthscale")
+        signal = 1.0 if "outputscale" in self._given else hyper.supported_factor("outputscale")
+        kernel = SEKernel(
+            fitted["kernel"].lengthscale * length, fitted["kernel"].outputscale * signal
+        )
+        noise_vector = noise_vector.clone()
+        if "noise" not in self._given:
+            noise_vector[REAL] = noise * hyper.factor("noise")
+        gaps = self._refined_gaps(fitted["gaps"], gap * hyper.factor("gap"), length)
+        self.kernel = kernel
+        self.noise = float(noise_vector[REAL])
+        self.model = self.model.rebuild(kernel=kernel, noise=noise_vector, gaps=gaps)
+        if self._estimate_mean:
+            self.model = self._with_estimated_mean(self.model)
         if "delta" not in self._given:
-            self.delta *= factor
-        if "lengthscale" not in self._given:
-            self._rescale_lengthscales(factor)
+            self.delta = self._fitted_delta * length
+        self._rescaled(length, signal)
 
-    def _rescale_lengthscales(self, factor: float) -> None:
-        """Multiply the lengthscales of f (and of fitted gaps) by `factor`, keeping the data."""
+    def _refined_gaps(
+        self, gaps: Mapping[int, SEKernel], outputscale: float, length: float
+    ) -> dict[int, SEKernel]:
+        """The fitted gaps with the refined gap variance and lengthscale factor (GIBO: none)."""
+        return dict(gaps)
+
+    def _rescaled(self, length: float, signal: float) -> None:
+        """Hook: settings in units of the kernel follow the robot model (S-HCI-GIBO's β)."""
+
+    def _warn_if_contradicted(self, hyper: Any, labels: Mapping[str, str] | None = None) -> None:
+        """Warn once per factor when the data put it beyond 2 prior widths of the stated value."""
+        import warnings
+
+        from simtune.models.prior import PriorWarning
+
+        summary = hyper.summary()
+        for key in hyper.contradicted():
+            name = (labels or {}).get(key, key)
+            if name in self._contradicted:
+                continue
+            self._contradicted.add(name)
+            entry = summary[key]
+            warnings.warn(
+                f"the robot data contradict the prior: they put the {name} at "
+                f"{entry['factor']:.3g}x the {'stated' if name in self._given else 'fitted'} "
+                f"value (95 % interval {entry['low']:.3g}-{entry['high']:.3g}x; the prior's "
+                f"width is {entry['prior_sd']:.3g} in log units)",
+                PriorWarning,
+                stacklevel=3,
+            )
+
+    def robot_model(self) -> dict[str, Any] | None:
+        """What the data say about the model's hyperparameters (`simtune study status`): per
+        factor on the stated or fitted value its posterior mode, 95 % interval and prior width,
+        the factors the data contradict (more than 2 prior widths from 1), the model's robot
+        noise and level, and with hyperparameters="simulator" the real − sim pairs' estimate.
+        None for a method without the marginal commitment or the simulator fit."""
+        marginal = self.commitment is not None and self.commitment.rule == "marginal"
+        if not marginal and self.hyperparameters != "simulator":
+            return None
+        hyper = self._hyperposterior()
+        out: dict[str, Any] = {
+            "factors": hyper.summary(),
+            "contradicted": hyper.contradicted(),
+            "robot_noise": float(self.model.noise[REAL]),
+            "mean": self._sign * float(self.model.mean),
+            "offsets": {
+                self.source_names[k]: self._sign * v for k, v in self.model.offsets.items()
+            },
+        }
+        pairs = getattr(self, "pair_estimate", None)
+        if pairs is not None:
+            labels = {"outputscale": "gap", "noise": "noise"}
+            out["pairs"] = {
+                "count": len(self._pairs),
+                "offset": float(pairs.mode_model.mean),
+                "factors": {labels[k]: v for k, v in pairs.summary().items() if k in labels},
+                "contradicted": [labels[k] for k in pairs.contradicted() if k in labels],
+            }
+        return out
+
+    def _gap_source(self) -> int | None:
+        """The source whose gap variance is a factor of the hyperparameter posterior."""
+        return None
+
+    def _hyperposterior(self) -> Any:
+        """The hyperparameter posterior of the current data (cached while the data stay)."""
+        from simtune.models.hyperposterior import fit_hyperposterior
+
+        data = self.model.train_Y
+        cached = self._hyper_cache
+        if cached is not None and cached[0] is data:
+            return cached[1]
         model = self.model
-        self.kernel = SEKernel(model.kernel.lengthscale * factor, model.kernel.outputscale)
-        self.model = MultiSourceDerivativeGP(
-            model.train_X,
-            model.train_Y,
-            model.train_source,
-            kernel=self.kernel,
-            noise=model.noise,
-            gaps=self._rescaled_gaps(factor),
-            mean=model.mean,
+        if self._centre is not None:  # the point model was refined: centre on the fit
+            model = model.rebuild(**self._centre)
+            if self._estimate_mean:
+                model = self._with_estimated_mean(model)
+        hyper = fit_hyperposterior(
+            model,
+            self._hyperprior,
+            self._normals,
+            gap_source=self._gap_source(),
+            sources=self._offset_sources() if self._estimate_mean else None,
+            level_sd=self._level_sd,
+            centre=self._sign * self.prior_mean,
+            ard_sd=self._ard_sd,
         )
-
-    def _rescaled_gaps(self, factor: float) -> dict[int, SEKernel]:
-        return dict(self.model.gaps)
+        self._hyper_cache = (data, hyper)
+        self.hyperposterior = hyper
+        return hyper
 
     def _gap_kernel(self) -> SEKernel | None:
         return None
-
-    def _apply_refinement(self, noise: float, gap_outputscale: float) -> None:
-        self.noise = noise
-        values = self.model.noise.clone()
-        values[REAL] = noise
-        self.model = MultiSourceDerivativeGP(
-            self.model.train_X,
-            self.model.train_Y,
-            self.model.train_source,
-            kernel=self.model.kernel,
-            noise=values,
-            gaps=self.model.gaps,
-            mean=self.model.mean,
-        )
 
     def _evaluate(self, theta: np.ndarray, source: int, *, role: str) -> Routine:
         """Ask for one evaluation and add it to the model."""
@@ -880,6 +1001,21 @@ class GIBO(Optimizer):
             same = (self.model.train_source == source).nonzero().reshape(-1)
             if same.numel() > int(self.window):
                 self.model = self.model.remove(int(same[0]))
+        if self._estimate_mean:
+            self.model = self._with_estimated_mean(self.model)
+
+    def _offset_sources(self) -> list[int]:
+        """Sources whose constant offset from f is estimated with the mean (GIBO: none)."""
+        return []
+
+    def _with_estimated_mean(self, model: MultiSourceDerivativeGP) -> MultiSourceDerivativeGP:
+        """`model` with its constant mean (and offsets) the GLS estimate on its data."""
+        if model.n == 0:
+            return model
+        mean, offsets = model.gls_mean(
+            self._offset_sources(), self._level_sd, self._sign * self.prior_mean
+        )
+        return model.with_mean(mean, offsets)
 
     def _refit(self) -> None:
         if self.hyperparameters != "map" or self.model.n < (self.window or 2 * self.dim):
@@ -897,14 +1033,9 @@ class GIBO(Optimizer):
         )
         fitted = fit_map(single, self.hyperpriors)
         self.kernel = fitted.kernel
-        self.model = MultiSourceDerivativeGP(
-            fitted.train_X,
-            fitted.train_Y,
-            fitted.train_source,
-            kernel=fitted.kernel,
-            noise=self.model.noise,
-            mean=self.model.mean,
-        )
+        self.model = self.model.rebuild(kernel=fitted.kernel)
+        if self._estimate_mean:
+            self.model = self._with_estimated_mean(self.model)
 
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
         lower = self._theta - self.delta
@@ -956,8 +1087,9 @@ class GIBO(Optimizer):
         # direction; the longest one that commits is the step taken (no extra queries).
         scales = [0.5**k for k in range(self.step_halvings + 1)]
         steps = np.stack([self._step_vector(mean.numpy(), self.eta() * s) for s in scales])
+        hyper = self._hyperposterior() if self.commitment.rule == "marginal" else None
         probabilities = self.commitment.step_probabilities(
-            self.model, self._theta, mean, cov, steps
+            self.model, self._theta, mean, cov, steps, hyper
         )
         passing = np.flatnonzero(probabilities > self.commitment.alpha)
         if self.shorter_steps == "at-cap" and not self._at_cap:

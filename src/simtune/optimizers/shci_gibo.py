@@ -264,6 +264,7 @@ class SHCIGIBO(HCIGIBO):
                 * self.kernel.outputscale
                 * float(torch.sum(self.kernel.lengthscale**-2))
             )
+        self._fitted_beta = self.beta
         first = self._priors[self._prior_source]
         self._initial_gap = float(first.outputscale)  # type: ignore[arg-type]
 
@@ -273,33 +274,26 @@ class SHCIGIBO(HCIGIBO):
     def _gap_kernel(self) -> SEKernel | None:
         return self.model.gaps.get(self._gap_index())
 
-    def _apply_refinement(self, noise: float, gap_outputscale: float) -> None:
-        gaps = dict(self.model.gaps)
+    def _gap_source(self) -> int | None:
+        return self._gap_index()
+
+    def _refined_gaps(
+        self, gaps: Mapping[int, SEKernel], outputscale: float, length: float
+    ) -> dict[int, SEKernel]:
+        out = dict(gaps)
         index = self._gap_index()
-        gaps[index] = SEKernel(gaps[index].lengthscale, gap_outputscale)
-        self.model = MultiSourceDerivativeGP(
-            self.model.train_X,
-            self.model.train_Y,
-            self.model.train_source,
-            kernel=self.model.kernel,
-            noise=self.model.noise,
-            gaps=gaps,
-            mean=self.model.mean,
-        )
-        super()._apply_refinement(noise, gap_outputscale)
+        stated = self.settings.priors[self._prior_source].lengthscale is not None
+        scale = 1.0 if stated else length
+        out[index] = SEKernel(out[index].lengthscale * scale, outputscale)
+        return out
 
-    def _rescale_lengthscales(self, factor: float) -> None:
-        super()._rescale_lengthscales(factor)
-        if not self._beta_given:  # β is in units of σ_f² Σ l⁻²
-            self.beta /= factor**2
+    def _rescaled(self, length: float, signal: float) -> None:
+        if not self._beta_given:  # β is in units of σ_f² Σ l⁻², the prior trace of Σ'
+            self.beta = self._fitted_beta * signal / length**2
 
-    def _rescaled_gaps(self, factor: float) -> dict[int, SEKernel]:
-        # The gap's lengthscales are the fitted ones unless the simulator's prior states them.
-        gaps = dict(self.model.gaps)
-        if self.settings.priors[self._prior_source].lengthscale is None:
-            index = self._gap_index()
-            gaps[index] = SEKernel(gaps[index].lengthscale * factor, gaps[index].outputscale)
-        return gaps
+    def _offset_sources(self) -> list[int]:
+        # Each simulator's gap has a constant mean (its offset from f), estimated with f's.
+        return list(range(1, 1 + len(self._priors)))
 
     def _sim_cap(self) -> int:
         return 10 * self.dim if self._max_sim is None else int(self._max_sim)

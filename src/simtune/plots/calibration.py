@@ -10,13 +10,17 @@ from simtune.plots import save_png_pdf
 
 
 def plot_reliability(
-    panels: Mapping[str, Mapping[str, Sequence[dict[str, Any]]]], path: Path
+    panels: Mapping[str, Mapping[str, Sequence[dict[str, Any]]]],
+    path: Path,
+    *,
+    legend_each: bool = False,
 ) -> list[Path]:
     """One panel per title (e.g. method and d), one line per label (e.g. the variant).
 
     Bins come from :func:`simtune.experiments.calibration.reliability`: each is a point at
     (mean stated, observed rate), its marker area growing with the number of steps; the
-    diagonal is perfect calibration. Writes PNG and PDF; returns both.
+    diagonal is perfect calibration. The legend is in the first panel, or in every panel with
+    `legend_each` (for panels whose lines differ). Writes PNG and PDF; returns both.
     """
     import matplotlib
 
@@ -59,7 +63,8 @@ def plot_reliability(
         ax.set_xlabel("stated improvement probability")
         ax.set_ylabel("fraction of steps improving f")
         ax.grid(alpha=0.3)
-    axes.flat[0].legend(loc="upper left", fontsize=7)
+    for ax in axes.flat[: len(labels) if legend_each else 1]:
+        ax.legend(loc="upper left", fontsize=7)
     fig.tight_layout()
     written = save_png_pdf(fig, path)
     plt.close(fig)

@@ -34,8 +34,7 @@ def plot_fine_tuning(curves: dict[str, dict[str, np.ndarray]], path: Path) -> li
         for method, runs in curves[env].items():
             episodes = np.arange(runs.shape[1])
             mean, std = runs.mean(0), runs.std(0)
-            # A fitted variant ("hci-gibo+simulator") is its method's colour, dashed (dotted
-            # with narrow_on_gap, "+simulator-narrow").
+            # A fitted variant ("hci-gibo+simulator") is its method's colour, dashed.
             base, fitted = method.split("+")[0], "+" in method
             color = COLORS.get(base, "black")
             ax.plot(
@@ -43,7 +42,7 @@ def plot_fine_tuning(curves: dict[str, dict[str, np.ndarray]], path: Path) -> li
                 mean,
                 color=color,
                 lw=1.6,
-                ls=(":" if method.endswith("-narrow") else "--") if fitted else "-",
+                ls="--" if fitted else "-",
                 label=f"{method} ({runs.shape[0]})",
             )
             ax.fill_between(episodes, mean - std, mean + std, color=color, alpha=0.12)

@@ -82,14 +82,12 @@ def plot_progress(records: Sequence[dict[str, Any]], path: Path) -> list[Path]:
     return files
 
 
-def plot_trade_off(
-    records: Sequence[dict[str, Any]], path: Path, *, max_updates: int = 30
-) -> list[Path]:
-    """S-HCI-GIBO's simulator and robot queries per policy update (bars: mean ± std).
-
-    Only the first `max_updates` updates are drawn (later ones use few queries of either kind).
-    """
-    plt = _pyplot()
+def trade_off_counts(
+    records: Sequence[dict[str, Any]], *, max_updates: int = 30
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """S-HCI-GIBO's simulator queries and robot evaluations per update, `trials x updates`
+    (NaN after a trial's last update), for the first `max_updates` updates, and the largest
+    number of updates of a trial."""
     runs = [r for r in records if r["job"]["setting"] == "shci-real"]
     if not runs:
         raise ValueError("no S-HCI-GIBO trials to plot")
@@ -100,14 +98,31 @@ def plot_trade_off(
     for i, run in enumerate(runs):
         for update in run["updates"][:count]:
             sims[i, update["index"]] = update["queries"].get("sim", 0)
-            # +1: the robot also evaluates the current policy at the start of every update.
-            reals[i, update["index"]] = update["queries"].get("real", 0) + 1
+            # The robot evaluation of the current policy θ* counts where the update made one
+            # (the record's "incumbent"; the corrected S-HCI-GIBO makes it only after
+            # max_free_updates updates without a robot rollout). Records written before the
+            # flag was stored come from runs that evaluated θ* at every update.
+            incumbent = int(update.get("incumbent", True))
+            reals[i, update["index"]] = update["queries"].get("real", 0) + incumbent
+    return sims, reals, total
+
+
+def plot_trade_off(
+    records: Sequence[dict[str, Any]], path: Path, *, max_updates: int = 30
+) -> list[Path]:
+    """S-HCI-GIBO's simulator and robot queries per policy update (bars: mean ± std).
+
+    Only the first `max_updates` updates are drawn (later ones use few queries of either kind).
+    """
+    sims, reals, total = trade_off_counts(records, max_updates=max_updates)
+    count = sims.shape[1]
+    plt = _pyplot()
     x = np.arange(count)
     fig, ax = plt.subplots(figsize=(max(6.4, 0.3 * count + 2), 3.8))
     width = 0.42
     for offset, values, color, label in (
         (-width / 2, sims, SIM_COLOR, "simulator queries"),
-        (width / 2, reals, REAL_COLOR, "robot evaluations (incl. the current policy)"),
+        (width / 2, reals, REAL_COLOR, "robot evaluations (incl. the current policy's)"),
     ):
         mean, std = np.nanmean(values, 0), np.nanstd(values, 0)
         # Counts are non-negative: the lower whisker stops at zero.
@@ -124,7 +139,7 @@ def plot_trade_off(
     shown = f"first {count} of {total} updates" if total > count else f"{total} updates"
     ax.set_xlabel("policy update")
     ax.set_ylabel("queries per update")
-    ax.set_title(f"S-HCI-GIBO queries on simulator and robot ({len(runs)} trials, {shown})")
+    ax.set_title(f"S-HCI-GIBO queries on simulator and robot ({len(sims)} trials, {shown})")
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3, axis="y")
     files = _save(fig, path)

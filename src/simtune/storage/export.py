@@ -123,7 +123,17 @@ def status(study: Study) -> dict[str, Any]:
         else {"id": best.id, "value": best.value, "theta": best.theta.tolist()},
         "pending": None if pending is None else pending.to_dict(),
         "versions": study.header.versions,
+        # GIBO family: the hyperparameter posterior of the robot model (issue 27).
+        "robot_model": robot_model(study.optimizer),
     }
+
+
+def robot_model(optimizer: Any) -> dict[str, Any] | None:
+    """The optimizer's `robot_model()` where it has one (None otherwise, or before any data)."""
+    method = getattr(optimizer, "robot_model", None)
+    if method is None or not getattr(getattr(optimizer, "model", None), "n", 0):
+        return None
+    return method()
 
 
 def summary(study: StudyView) -> dict[str, Any]:
