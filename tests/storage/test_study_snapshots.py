@@ -161,6 +161,9 @@ def test_a_snapshot_is_not_used_once_events_before_it_are_retracted(store):
 
 
 def test_a_version_2_store_is_migrated_and_replayed_once(tmp_path):
+    # The fixture was written when the default commitment rule was "exact"; its stored
+    # configuration names that rule (a configuration that leaves the rule to the default
+    # replays with today's default, "marginal", and would diverge: issue 27).
     path = tmp_path / "old.sqlite3"
     shutil.copyfile(V2_STORE, path)
     with Study.load(path, "old") as study:

@@ -488,8 +488,10 @@ def test_hci_gibo_in_the_search_box_never_drops_the_pole(seed: int) -> None:
     replay = rollout(thetas, "reality", seed=members)
     assert not replay.fallen.any()
     np.testing.assert_allclose(replay.cost, [e.value for e in result.history], rtol=1e-12)
-    # Queries stay within δ = 0.15 of an incumbent that starts at 0 and moves by ≈ 0.1 per update.
-    assert np.abs(thetas).max() < 0.5
+    # Every query lies within δ = 0.15 of the incumbent of its update (θ* itself, or the box).
+    starts = {u.index: u.theta for u in optimizer.updates}
+    for evaluation in result.history:
+        assert np.abs(evaluation.theta - starts[evaluation.update]).max() <= 0.15 + 1e-12
 
 
 # --- The compiled kernel against the numpy implementation it replaced --------------------------

@@ -490,7 +490,21 @@ def fit_hyperposterior(
 
 
 def _laplace(evidence: _Evidence, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
-    """Damped Newton from z = 0 to the mode (within ±_CLAMP·w), then the inverse Hessian."""
+    """Damped Newton from z = 0 to the mode (within ±_CLAMP·w), then the inverse Hessian.
+
+    Data the likelihood cannot evaluate finitely (values of extreme magnitude against the
+    stated scale) leave the prior: mode 0 and covariance diag(w²), not converged."""
+    prior = (np.zeros(len(widths)), np.diag(widths**2), False)
+    try:
+        mode, covariance, converged = _newton(evidence, widths)
+    except (torch.linalg.LinAlgError, RuntimeError, ValueError):
+        return prior
+    if not (np.all(np.isfinite(mode)) and np.all(np.isfinite(covariance))):
+        return prior
+    return mode, covariance, converged
+
+
+def _newton(evidence: _Evidence, widths: np.ndarray) -> tuple[np.ndarray, np.ndarray, bool]:
     p = len(widths)
     bound = torch.as_tensor(_CLAMP * widths, dtype=DTYPE)
     z = torch.zeros(p, dtype=DTYPE)
@@ -501,6 +515,8 @@ def _laplace(evidence: _Evidence, widths: np.ndarray) -> tuple[np.ndarray, np.nd
         z_req = z.clone().requires_grad_(True)
         grad = torch.autograd.grad(evidence(z_req), z_req)[0]
         hessian = torch.autograd.functional.hessian(evidence, z)
+        if not (bool(torch.all(torch.isfinite(grad))) and bool(torch.all(torch.isfinite(hessian)))):
+            break
         eigenvalues, vectors = torch.linalg.eigh(0.5 * (hessian + hessian.T))
         eigenvalues = eigenvalues.clamp_min(precision_floor)
         step = -(vectors @ ((vectors.T @ grad) / eigenvalues))
@@ -513,6 +529,8 @@ def _laplace(evidence: _Evidence, widths: np.ndarray) -> tuple[np.ndarray, np.nd
             try:
                 new_value = evidence(candidate)
             except torch.linalg.LinAlgError:
+                new_value = torch.tensor(math.inf, dtype=DTYPE)
+            if not bool(torch.isfinite(new_value)):
                 new_value = torch.tensor(math.inf, dtype=DTYPE)
             if bool(new_value <= value) or t < 1e-4:
                 break

@@ -643,6 +643,8 @@ class GIBO(Optimizer):
             },
             "model": self.model.to_state(),
             "mean_from_first": self._mean_from_first,
+            # The level prior's centre (the model's mean is its estimate when it is estimated).
+            "prior_mean": float(self.prior_mean),
             "updates": [_record_state(record) for record in self.updates],
             "phase": self._phase,
             "gathering": None
@@ -680,7 +682,8 @@ class GIBO(Optimizer):
         self.model = MultiSourceDerivativeGP.from_state(state["model"])
         # Absent in snapshots written before mean="first" existed (then the mean was fixed).
         self._mean_from_first = bool(state.get("mean_from_first", False))
-        self.prior_mean = self._sign * self.model.mean
+        # Snapshots written before the mean was estimated had the fixed mean in the model.
+        self.prior_mean = float(state.get("prior_mean", self._sign * self.model.mean))
         if self.model.dim != d or self.model.n_sources != len(self.source_names):
             raise StateError("the stored model does not fit this optimizer's sources/dimension")
         self.updates = [_record_from_state(item, d) for item in state["updates"]]
@@ -1203,6 +1206,8 @@ class HCIGIBO(GIBO):
         "uncommitted": "step",
         "shorter_steps": "eager",
         "evaluate_incumbent": True,
+        # The mean was fixed (0 unless stated) before it was estimated (deviations.md H12).
+        "mean_sd": 0.0,
     }
 
     @classmethod
