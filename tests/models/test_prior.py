@@ -6,9 +6,7 @@ Oracles: exact GP samples drawn with numpy at the design points from known hyper
 
 from __future__ import annotations
 
-import logging
 import warnings
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,10 +18,8 @@ from simtune.models.prior import (
     default_design_size,
     design_levels,
     design_region,
-    fit_gap,
     fit_hyperparameters,
     fit_prior,
-    repeat_variance,
     space_filling_design,
 )
 
@@ -149,52 +145,6 @@ def test_noise_only_data_and_constant_data_are_reported() -> None:
         fit_prior(lambda t: 3.0, [0.5], ([0], [1]))
     with pytest.raises(ValueError, match="returned nan"):
         fit_prior(lambda t: float("nan"), [0.5], ([0], [1]))
-
-
-def test_repeat_variance_is_the_pooled_sample_variance() -> None:
-    a, b = np.array([0.1]), np.array([0.2])
-    values = [1.0, 3.0, 10.0, 11.0, 12.0, 5.0]
-    thetas = [a, a, b, b, b, np.array([0.3])]
-    variance, dof = repeat_variance(thetas, values)
-    pooled = (np.var([1, 3]) * 2 + np.var([10, 11, 12]) * 3) / 3
-    assert dof == 3 and variance == pytest.approx(pooled)
-
-
-def test_the_gap_refit_recovers_noise_and_gap_variance_of_a_sample() -> None:
-    d, n = 2, 150
-    lengthscale = np.array([0.3, 0.3])
-    rng = np.random.default_rng(5)
-    X = rng.uniform(0, 1, (n, d))
-    differences = _gp_sample(X, lengthscale, 0.2, 0.004, 0.0, seed=6)
-    estimate = fit_gap(X, differences, lengthscale, outputscale=0.05, noise=0.1)
-    assert 0.5 < estimate.robot_noise / 0.004 < 2.0
-    assert 0.33 < estimate.outputscale / 0.2 < 3.0
-    # Exactly repeated evaluations take over the noise when they have >= 3 degrees of freedom.
-    fixed = fit_gap(X, differences, lengthscale, outputscale=0.05, noise=0.1, repeats=(0.01, 3))
-    assert fixed.robot_noise == pytest.approx(0.01) and fixed.repeats == 3
-
-
-def test_the_gap_refit_survives_a_variance_driven_to_zero(caplog: pytest.LogCaptureFixture) -> None:
-    # 119 real - sim pairs of a pendulum trial (paper DMP, ±5 box, prior fitted from the
-    # simulator; rounded to 2 decimals): 39 % of the robot rollouts fell, the simulator's never.
-    # An unbounded fit drives the softplus-parametrized gap variance to exactly 0 here, where the
-    # log-normal prior is undefined; the refit then kept the initial values and warned.
-    data = np.load(Path(__file__).parent / "data" / "pendulum-gap-pairs.npz")
-    with caplog.at_level(logging.WARNING, logger="simtune.models.prior"):
-        estimate = fit_gap(
-            data["X"],
-            data["differences"],
-            data["lengthscale"],
-            outputscale=float(data["outputscale"]),
-            noise=float(data["noise"]),
-            sim_noise=float(data["sim_noise"]),
-        )
-    assert not [r for r in caplog.records if "gap refit failed" in r.getMessage()]
-    assert estimate.pairs == 119
-    # Refitted: the falls make the differences vary far more than the initial gap prior says.
-    initial = float(data["outputscale"])
-    assert np.isfinite(estimate.outputscale) and estimate.outputscale > 50 * initial
-    assert np.isfinite(estimate.robot_noise) and estimate.robot_noise > 0
 
 
 def test_prior_to_dict_round_trips_the_numbers() -> None:

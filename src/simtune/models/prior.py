@@ -23,8 +23,9 @@ What is derived from the fit (`Prior.optimizer_kwargs`, documented in docs/devia
     η                                   unchanged: with the normalized step (the default) it is
                                         already a fraction of the lengthscale
 
-:func:`fit_gap` refines the gap variance and the robot's noise from differences real − sim at
-points evaluated on both. Warnings (:class:`PriorWarning`) flag fits the data do not support.
+:func:`simtune.models.hyperposterior.pair_posterior` refines the gap variance and the robot's
+noise from differences real − sim at points evaluated on both. Warnings (:class:`PriorWarning`)
+flag fits the data do not support.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ from __future__ import annotations
 import logging
 import math
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -113,7 +114,8 @@ class Prior:
     @property
     def sim_noise(self) -> float:
         """The simulator's own noise variance, as fitted (floored at 1e-6 · σ_f² for
-        Cholesky): what the differences real − sim carry from the simulator (:func:`fit_gap`)."""
+        Cholesky): what the differences real − sim carry from the simulator (the pairs'
+        posterior)."""
         return max(self.noise, 1e-6 * self.outputscale)
 
     def sim_model_noise(self, floor: float = SIM_NOISE_FLOOR) -> float:
@@ -411,120 +413,3 @@ def fit_prior(
             raise ValueError(f"the simulator returned {value} at {theta.tolist()}")
         values.append(value)
     return fit_hyperparameters(design, values, lower, upper)
-
-
-@dataclass(frozen=True)
-class GapEstimate:
-    """Reality-gap variance and robot noise estimated from real − sim differences."""
-
-    outputscale: float
-    robot_noise: float
-    pairs: int
-    repeats: int  # degrees of freedom from exactly repeated real evaluations
-
-
-def repeat_variance(thetas: Sequence[np.ndarray], values: Sequence[float]) -> tuple[float, int]:
-    """Pooled variance of values at exactly repeated θ, and its degrees of freedom."""
-    groups: dict[bytes, list[float]] = {}
-    for theta, value in zip(thetas, values, strict=True):
-        groups.setdefault(np.asarray(theta, dtype=np.float64).tobytes(), []).append(float(value))
-    squares, dof = 0.0, 0
-    for group in groups.values():
-        if len(group) > 1:
-            squares += float(np.sum((np.asarray(group) - np.mean(group)) ** 2))
-            dof += len(group) - 1
-    return (squares / dof if dof else math.nan), dof
-
-
-def fit_gap(
-    X: Any,
-    differences: Any,
-    lengthscale: Any,
-    *,
-    outputscale: float,
-    noise: float,
-    sim_noise: float = 0.0,
-    repeats: tuple[float, int] | None = None,
-) -> GapEstimate:
-    """MAP estimate of the gap variance σ_m² and robot noise from d_i = real_i − sim_i.
-
-    Model: d = g(X) + ε, g ~ GP(0, σ_m² k_l) with the fitted lengthscales l (fixed),
-    ε ~ N(0, σ_robot² + σ_sim²). Log-normal priors centred on the current values (two e-folds
-    wide). With at least 3 degrees of freedom from exactly repeated real evaluations
-    (`repeats` = (pooled variance, dof)), the robot noise is that pooled variance instead.
-    """
-    from botorch.fit import fit_gpytorch_mll
-    from botorch.models import SingleTaskGP
-    from gpytorch.constraints import GreaterThan
-    from gpytorch.kernels import RBFKernel, ScaleKernel
-    from gpytorch.likelihoods import FixedNoiseGaussianLikelihood, GaussianLikelihood
-    from gpytorch.means import ZeroMean
-    from gpytorch.mlls import ExactMarginalLogLikelihood
-    from gpytorch.priors import LogNormalPrior
-
-    X = torch.as_tensor(np.asarray(X, dtype=np.float64), dtype=DTYPE)
-    r = torch.as_tensor(np.asarray(differences, dtype=np.float64), dtype=DTYPE).reshape(-1, 1)
-    ls = torch.as_tensor(np.asarray(lengthscale, dtype=np.float64), dtype=DTYPE).reshape(1, -1)
-    floor = 1e-8 * outputscale
-    from_repeats = repeats is not None and repeats[1] >= 3 and math.isfinite(repeats[0])
-
-    def fitted(bounded: bool) -> Any:
-        # bounded: the gap variance kept above `floor`. Without the bound (the first try, as
-        # before), a gap the data do not support can drive the softplus-parametrized variance
-        # to exactly 0, where the log-normal prior is undefined and the fit raises.
-        kernel = ScaleKernel(
-            RBFKernel(ard_num_dims=X.shape[1]),
-            outputscale_prior=LogNormalPrior(
-                torch.tensor(math.log(outputscale), dtype=DTYPE), torch.tensor(2.0, dtype=DTYPE)
-            ),
-            **({"outputscale_constraint": GreaterThan(floor)} if bounded else {}),
-        )
-        if from_repeats:
-            total = max(float(repeats[0]), floor) + sim_noise  # type: ignore[index]
-            likelihood = FixedNoiseGaussianLikelihood(noise=torch.full((r.shape[0],), total))
-        else:
-            likelihood = GaussianLikelihood(
-                noise_prior=LogNormalPrior(
-                    torch.tensor(math.log(noise + sim_noise), dtype=DTYPE),
-                    torch.tensor(2.0, dtype=DTYPE),
-                ),
-                noise_constraint=GreaterThan(floor),
-            )
-        model = SingleTaskGP(
-            X,
-            r,
-            likelihood=likelihood,
-            covar_module=kernel,
-            mean_module=ZeroMean(),
-            outcome_transform=None,
-            input_transform=None,
-        ).to(DTYPE)
-        model.covar_module.base_kernel.lengthscale = ls
-        model.covar_module.base_kernel.raw_lengthscale.requires_grad_(False)
-        model.covar_module.outputscale = torch.tensor(outputscale, dtype=DTYPE)
-        if not from_repeats:
-            model.likelihood.noise = torch.tensor(noise + sim_noise, dtype=DTYPE)
-        fit_gpytorch_mll(ExactMarginalLogLikelihood(model.likelihood, model))
-        return model
-
-    try:
-        model = fitted(bounded=False)
-    except Exception as first:
-        try:
-            model = fitted(bounded=True)
-        except Exception as error:
-            logger.warning(
-                "gap refit failed (%s; before, with the variance unbounded: %s); keeping the "
-                "current values",
-                error,
-                first,
-            )
-            return GapEstimate(outputscale, noise, int(r.shape[0]), 0)
-    gap = float(model.covar_module.outputscale.detach())
-    if from_repeats:
-        robot = max(float(repeats[0]), floor)  # type: ignore[index]
-    else:
-        robot = max(float(model.likelihood.noise.detach().reshape(-1)[0]) - sim_noise, floor)
-    if not (math.isfinite(gap) and gap > 0 and math.isfinite(robot)):
-        return GapEstimate(outputscale, noise, int(r.shape[0]), 0)
-    return GapEstimate(gap, robot, int(r.shape[0]), repeats[1] if from_repeats else 0)  # type: ignore[index]
