@@ -263,7 +263,7 @@ def test_the_ard_uncertainty_is_the_inverse_fisher_information_by_monte_carlo() 
         information += np.outer(score.numpy(), score.numpy()) / draws
     width = 1.0
     expected = np.sqrt(np.diag(np.linalg.inv(information + np.eye(d + 2) / width**2))[:d])
-    ours = ard_uncertainty(x, np.zeros(n), lengthscale, scale, noise, width=width)
+    ours = ard_uncertainty(x, lengthscale, scale, noise, width=width)
     np.testing.assert_allclose(ours, np.minimum(expected, width), rtol=0.1)
 
 

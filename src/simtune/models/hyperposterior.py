@@ -133,7 +133,6 @@ def standard_normals(samples: int, seed: int, dim: int = 0) -> np.ndarray:
 
 def ard_uncertainty(
     X: Any,
-    y: Any,
     lengthscale: Any,
     outputscale: float,
     noise: float,
@@ -141,7 +140,8 @@ def ard_uncertainty(
     width: float = 1.0,
     max_points: int = 300,
 ) -> np.ndarray:
-    """Standard deviation of each log-lengthscale of an SE-ARD fit to (X, y), `d`.
+    """Standard deviation of each log-lengthscale of an SE-ARD fit at the points `X`, `d`
+    (the Fisher information of a Gaussian model does not depend on the observed values).
 
     The inverse Fisher information of (log l_1..d, log σ_f², log σ_n²) at the fitted values,
     I_ij = ½ tr(A⁻¹ ∂_i A A⁻¹ ∂_j A), with a N(0, width²) prior on each log factor (so a
@@ -151,7 +151,6 @@ def ard_uncertainty(
     interval).
     """
     X = np.asarray(X, dtype=np.float64)
-    y = np.asarray(y, dtype=np.float64).reshape(-1)
     if X.shape[0] > max_points:
         X = X[np.linspace(0, X.shape[0] - 1, max_points).round().astype(int)]
     n, d = X.shape

@@ -765,7 +765,6 @@ class GIBO(Optimizer):
 
             fit_sd = ard_uncertainty(
                 design,
-                values,
                 self.kernel.lengthscale.numpy(),
                 self.kernel.outputscale,
                 prior.sim_noise,
