@@ -5,7 +5,13 @@ PY := $(VENV)/bin/python
 STAMP := $(VENV)/.simtune-installed
 OUT ?= results/demo
 
-.PHONY: install demo test lint format bench clean
+# The test tiers (tests/conftest.py): `make test` is the default tier, the README's command and
+# what CI runs first (<= 5 min on 2 cores); `make test-integration` and `make test-slow` are the
+# rest, which CI runs after it; `make test-blas` repeats the default tier on other BLAS kernels.
+PYTEST := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest
+WORKERS ?= 2
+
+.PHONY: install demo test test-integration test-slow test-blas test-all typecheck docs lint format bench clean
 
 # torch is pinned in the same pip call as everything else: an unpinned resolve pulls a
 # multi-GB CUDA build of a newer torch.
@@ -23,7 +29,30 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m ruff check src tests benchmarks
 	$(PY) -m ruff format --check src tests benchmarks
-	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(PY) -m pytest -m "not slow" -q
+	$(PYTEST) -m "not slow and not integration" -q -n $(WORKERS)
+
+test-integration: $(STAMP)
+	$(PYTEST) -m "integration and not slow" -q -n $(WORKERS)
+
+test-slow: $(STAMP)
+	$(PYTEST) -m slow -q
+
+# The default tier again with other BLAS kernels (numpy's OpenBLAS, torch's MKL): a test that
+# compares floats too tightly fails here before it fails on a user's machine.
+test-blas: $(STAMP)
+	OPENBLAS_CORETYPE=Prescott MKL_CBWR=COMPATIBLE MKL_ENABLE_INSTRUCTIONS=SSE4_2 \
+		$(PYTEST) -m "not slow and not integration" -q -n $(WORKERS)
+
+test-all: test test-integration test-slow
+
+# The documentation site with the API reference from the docstrings (mkdocs.yml), warnings as
+# errors; written to results/site.
+docs: $(STAMP)
+	$(PY) -m mkdocs build --strict
+
+# The library's type check (its files and settings: [tool.mypy] in pyproject.toml).
+typecheck: $(STAMP)
+	$(PY) -m mypy
 
 format: $(STAMP)
 	$(PY) -m ruff format src tests benchmarks

@@ -11,3 +11,82 @@ import os
 
 for _variable in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_variable, "1")
+
+
+# ----------------------------------------------------------------------------- test tiers
+# `make test` runs the default tier (every maths oracle, the optimizer contracts, storage in
+# process, one real subprocess round trip per CLI command family); `make test-integration`
+# the tests marked `integration` here: experiment smoke tests, signals, leases, crash loops,
+# concurrency, subprocess evaluators, Dask, MuJoCo, calibration rates, long optimizer runs.
+# `slow` (marked in the files) are full experiments, run by `make test-slow`. A path maps to
+# None (the whole file) or to the test functions (names without parameters) of that file.
+INTEGRATION: dict[str, tuple[str, ...] | None] = {
+    "tests/experiments/test_pendulum_experiment.py": (
+        "test_a_resumed_trial_equals_an_uninterrupted_one",
+        "test_experiment_writes_table_figures_and_one_study_per_trial",
+        "test_demo_runs_the_short_experiment",
+        "test_the_simulator_configuration_fits_everything_before_the_first_robot_rollout",
+    ),
+    "tests/experiments/test_synthetic_bench.py": None,
+    "tests/experiments/test_fancy_gym_experiment.py": None,
+    "tests/experiments/test_tuning_scripts.py": None,
+    "tests/experiments/test_misspecified.py": (
+        "test_cli_runs_the_grid_writes_the_report_and_resumes",
+    ),
+    "tests/experiments/test_toy.py": ("test_cli_writes_png_and_pdf",),
+    "tests/optimizers/test_shci_within_model.py": None,
+    "tests/optimizers/test_snapshots.py": (
+        "test_restoring_at_every_stop_point_continues_bit_identically",
+    ),
+    "tests/optimizers/test_simulator_prior.py": (
+        "test_a_run_repeats_exactly_and_estimates_the_robot_noise_from_pairs",
+        "test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs",
+        "test_a_few_pairs_cannot_collapse_the_robot_noise",
+        "test_an_offset_or_white_noise_leaves_the_lengthscales_and_delta_alone",
+        "test_s_hci_gibo_narrows_on_a_robot_rougher_than_its_simulator",
+    ),
+    "tests/optimizers/test_shci_gibo.py": (
+        "test_an_explicit_acquisition_box_keeps_queries_inside_but_does_not_clip_theta",
+    ),
+    "tests/optimizers/test_turbo.py": (
+        "test_pathwise_and_exact_thompson_picks_follow_the_same_distribution",
+    ),
+    "tests/test_commitment.py": (
+        "test_committed_steps_improve_f_at_the_promised_rate",
+        "test_step_control_converges_on_a_quadratic_with_a_too_large_step",
+    ),
+    "tests/models/test_prior.py": ("test_the_design_is_reproducible_from_its_seed",),
+    "tests/storage/test_study_lease.py": None,
+    "tests/storage/test_study_signals.py": None,
+    "tests/storage/test_study_concurrency.py": None,
+    "tests/storage/test_study_crash_safety.py": None,
+    "tests/storage/test_study_run_safety.py": None,
+    "tests/storage/test_study_value_range.py": None,
+    "tests/storage/test_study_input_checks.py": None,
+    "tests/storage/test_study_edit_commands.py": None,
+    "tests/storage/test_study_simulator_prior.py": None,
+    "tests/storage/test_study_snapshots.py": (
+        "test_the_study_commands_and_verify",
+        "test_every_command_after_the_first_restores_the_snapshot_it_wrote",
+        "test_undo_drops_the_snapshot_and_writes_a_new_one",
+    ),
+    "tests/storage/test_study_errors.py": (
+        "test_permission_denied_is_reported_and_reading_still_works",
+    ),
+    "tests/storage/test_study_run.py": ("test_example_evaluator_and_config_run_end_to_end",),
+    "tests/storage/test_study_report_figures.py": None,
+    "tests/tasks/test_pendulum.py": ("test_hci_gibo_in_the_search_box_never_drops_the_pole",),
+}
+
+
+def pytest_collection_modifyitems(config, items) -> None:
+    import pytest
+
+    root = config.rootpath
+    for item in items:
+        path = item.path.relative_to(root).as_posix()
+        if path not in INTEGRATION:
+            continue
+        names = INTEGRATION[path]
+        if names is None or getattr(item, "originalname", item.name) in names:
+            item.add_marker(pytest.mark.integration)

@@ -8,7 +8,8 @@ from typing import Any
 
 import pytest
 
-from simtune.cli.common import FAILURES_SHOWN, add_group, add_kind, run_jobs
+from simtune.cli.common import add_group, add_kind
+from simtune.cli.jobs import FAILURES_SHOWN, run_jobs
 
 
 def _handler(args: argparse.Namespace) -> int:

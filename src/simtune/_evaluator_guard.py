@@ -13,6 +13,12 @@ COMMAND` (standard library only, so it starts in milliseconds and never imports 
 4. on SIGTERM, SIGHUP or SIGINT, or as soon as its parent is gone (polled too, for systems
    without parent-death signals), SIGKILLs the whole evaluator group and exits.
 
+On Linux the guard is also a child subreaper (`PR_SET_CHILD_SUBREAPER`): a descendant that left
+the evaluator's process group (`setsid`, a double fork) and lost its parent is re-parented to
+the guard instead of to init, so the guard still finds it (every process whose parent chain
+leads to the guard, read from /proc) and SIGKILLs it with the group. Elsewhere only the group
+is killed.
+
 So a `kill -9` of `simtune study run` cannot leave a rollout running: the guard notices within
 a poll interval and kills every process of the evaluator, grandchildren of the shell included.
 """
@@ -27,6 +33,7 @@ import sys
 import time
 
 PR_SET_PDEATHSIG = 1
+PR_SET_CHILD_SUBREAPER = 36
 POLL = 0.05
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP, signal.SIGINT)
 
@@ -41,11 +48,65 @@ def _parent_death_signal(signum: int) -> None:
         pass
 
 
-def _kill_group(pgid: int) -> None:
+def _become_subreaper() -> None:
+    """Orphaned descendants are re-parented to this process (Linux 3.4+; no-op elsewhere)."""
+    if not sys.platform.startswith("linux"):
+        return
+    try:
+        ctypes.CDLL(None, use_errno=True).prctl(PR_SET_CHILD_SUBREAPER, 1, 0, 0, 0)
+    except (OSError, AttributeError):  # pragma: no cover - no prctl: the group is still killed
+        pass
+
+
+def _descendants(root: int) -> list[int]:
+    """Every process whose parent chain leads to `root`, from /proc (empty without /proc)."""
+    children: dict[int, list[int]] = {}
+    try:
+        entries = os.listdir("/proc")
+    except OSError:
+        return []
+    for entry in entries:
+        if not entry.isdigit():
+            continue
+        try:
+            with open(f"/proc/{entry}/stat", "rb") as stat:
+                fields = stat.read()
+        except OSError:  # gone meanwhile
+            continue
+        # "pid (comm) state ppid ...": comm may hold spaces and parentheses.
+        rest = fields[fields.rfind(b")") + 1 :].split()
+        if len(rest) > 1:
+            children.setdefault(int(rest[1]), []).append(int(entry))
+    found, queue = [], [root]
+    while queue:
+        for pid in children.get(queue.pop(), []):
+            found.append(pid)
+            queue.append(pid)
+    return found
+
+
+def _kill_group(pgid: int, exclude: int | None = None) -> None:
+    """SIGKILL the evaluator's group, then (Linux) every remaining descendant of the guard."""
     try:
         os.killpg(pgid, signal.SIGKILL)
     except (ProcessLookupError, PermissionError):
         pass
+    guard = os.getpid()
+    for _ in range(20):  # a process may fork while it is being killed: repeat until none
+        left = [pid for pid in _descendants(guard) if pid != exclude]
+        if not left:
+            return
+        for pid in left:
+            try:
+                os.kill(pid, signal.SIGKILL)
+            except (ProcessLookupError, PermissionError):
+                pass
+        for pid in left:  # reap the adopted ones (never the shell: its status is the result)
+            try:
+                os.waitpid(pid, os.WNOHANG)
+            except ChildProcessError:  # not our child: its own parent reaps it
+                pass
+        time.sleep(POLL / 5)
 
 
 def _exited(shell: subprocess.Popen[bytes]) -> bool:
@@ -59,6 +120,7 @@ def _exited(shell: subprocess.Popen[bytes]) -> bool:
 def main() -> int:
     runner, command = int(sys.argv[1]), sys.argv[2]
     _parent_death_signal(signal.SIGTERM)
+    _become_subreaper()
     if os.getppid() != runner:  # the runner died before the request took effect
         return 125
     child: list[int] = []
@@ -85,7 +147,7 @@ def main() -> int:
             _kill_group(shell.pid)
             return 125
         time.sleep(POLL)
-    _kill_group(shell.pid)
+    _kill_group(shell.pid, exclude=shell.pid)
     status = shell.wait()
     if status < 0:
         for signum in STOP_SIGNALS:

@@ -7,6 +7,11 @@ arguments also derive from :class:`ValueError` (or :class:`KeyError`) so generic
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
+if TYPE_CHECKING:
+    from simtune.loop import Result
+
 
 class SimtuneError(Exception):
     """Base class of every simtune error."""
@@ -37,6 +42,9 @@ class AlreadyToldError(SimtuneError, ValueError):
 
 class EvaluationError(SimtuneError, RuntimeError):
     """An information source failed to return a usable value."""
+
+    #: The evaluations told before the failure (set by the loop that raises the error).
+    result: Result
 
 
 class ReplayError(SimtuneError, RuntimeError):

@@ -327,7 +327,7 @@ def run_loop(
                     if isinstance(error, EvaluationError)
                     else EvaluationError(f"{where} raised {reason}")
                 )
-                wrapped.result = result  # type: ignore[attr-defined]
+                wrapped.result = result
                 raise wrapped from error
             driver.tell(query, value)
             in_a_row = 0

@@ -31,7 +31,7 @@ import threading
 import time
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import IO, TYPE_CHECKING, Any, Protocol, runtime_checkable
+from typing import IO, TYPE_CHECKING, Any, Protocol, cast, runtime_checkable
 
 import numpy as np
 
@@ -78,7 +78,7 @@ def call_source(source: SourceLike, query: Query) -> Any:
     evaluate = getattr(source, "evaluate", None)
     if callable(evaluate):
         return evaluate(query)
-    return source(query.theta)  # type: ignore[operator]
+    return cast(InformationSource, source)(query.theta)  # no `evaluate`: a callable of θ
 
 
 def check_value(value: Any, where: str) -> float:
@@ -221,8 +221,9 @@ class CommandSource:
         try:
             if self.on_start is not None:
                 self.on_start(process.pid)
-            stdout = _Tail(process.stdout, STDOUT_TAIL)  # type: ignore[arg-type]
-            stderr = _Tail(process.stderr, STDERR_TAIL)  # type: ignore[arg-type]
+            assert process.stdout is not None and process.stderr is not None  # both PIPE
+            stdout = _Tail(process.stdout, STDOUT_TAIL)
+            stderr = _Tail(process.stderr, STDERR_TAIL)
             threading.Thread(target=_feed, args=(process.stdin, text), daemon=True).start()
             deadline = None if self.timeout is None else time.monotonic() + self.timeout
             while process.poll() is None:

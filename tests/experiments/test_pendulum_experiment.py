@@ -182,6 +182,13 @@ def test_the_papers_settings_keep_their_seeds_and_the_peers_run_on_the_robot() -
 
     with pytest.raises(ValueError, match="unknown settings"):
         plan_trials(Path("unused"), 1, 4, settings=["gibo-real"])
+    # Held-out trials: --first-trial 5 plans trials 5.. with the same files and seeds as a
+    # run of 7 trials would.
+    held_out = plan_trials(Path("out"), 2, 4, settings=["hci-real"], first_trial=5)
+    assert [job["trial"] for job, _ in held_out] == [5, 6]
+    assert held_out == plan_trials(Path("out"), 7, 4, settings=["hci-real"])[5:]
+    with pytest.raises(ValueError, match="first_trial"):
+        plan_trials(Path("out"), 1, 4, first_trial=-1)
 
 
 @pytest.mark.parametrize("setting", ["hci-real", "shci-real", "la-minucb-real"])

@@ -230,6 +230,11 @@ def test_bad_hyperpriors_are_refused() -> None:
         Hyperprior(samples=3)
     with pytest.raises(ValueError, match="unknown hyperprior"):
         Hyperprior.create({"lenghtscale": 0.3})
+    with pytest.raises(ValueError, match="width fitted_ard"):
+        Hyperprior(fitted_ard=-0.1)
+    with pytest.raises(ValueError, match="width ard"):
+        Hyperprior(ard=float("nan"))
+    assert Hyperprior.create(Hyperprior(fitted_ard=0.3).to_dict()) == Hyperprior(fitted_ard=0.3)
 
 
 def test_the_ard_uncertainty_is_the_inverse_fisher_information_by_monte_carlo() -> None:

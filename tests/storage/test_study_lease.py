@@ -103,7 +103,9 @@ def test_a_second_runner_is_refused_while_the_first_evaluates(store, tmp_path):
     ("host", "pid", "age", "why"),
     [
         (socket.gethostname(), "dead", 0.0, "no longer exists on this host"),
+        (socket.gethostname(), "dead", STALE_AFTER + 30, "no longer exists on this host"),
         ("another-host", 1, STALE_AFTER + 30, "heartbeat is"),
+        ("another-host", 1, -(STALE_AFTER + 30), "in the future"),
     ],
 )
 def test_a_stale_lease_is_taken_over_with_a_note(store, host, pid, age, why):
@@ -114,6 +116,23 @@ def test_a_stale_lease_is_taken_over_with_a_note(store, host, pid, age, why):
     connection = sqlite3.connect(store)
     assert connection.execute("SELECT count(*) FROM leases").fetchone() == (0,)
     connection.close()
+
+
+def test_a_paused_runner_on_this_host_keeps_its_lease_whatever_its_heartbeat(store):
+    """Issue 29: a runner stopped with SIGSTOP (its heartbeat lapses) is alive; on its own
+    host the PID decides, so a second runner is refused instead of repeating its rollout."""
+    paused = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        os.kill(paused.pid, signal.SIGSTOP)
+        put_lease(store, pid=paused.pid, host=socket.gethostname(), age=STALE_AFTER + 600)
+        before = events(store)
+        run = simtune_cli("study", "run", "t", "--storage", store, "--real-cmd", stub_command())
+        assert run.returncode == 1, run.stderr
+        assert f"already being run by PID {paused.pid}" in run.stderr
+        assert events(store) == before
+    finally:
+        os.kill(paused.pid, signal.SIGKILL)
+        paused.wait()
 
 
 def test_a_live_lease_on_another_host_is_respected(store):

@@ -5,9 +5,9 @@ from __future__ import annotations
 import pytest
 from study_helpers import drive, make_shci, simtune_cli, write_config
 
-from simtune.plots.study import progress_figure, queries_figure
 from simtune.storage import Study
 from simtune.storage.export import update_table
+from simtune.storage.report import progress_figure, queries_figure
 
 pytest.importorskip("matplotlib")
 

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from simtune.cli.common import add_group, add_kind, run_jobs
+from simtune.cli.common import add_group, add_kind
+from simtune.cli.jobs import run_jobs
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:

@@ -8,7 +8,8 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from simtune.cli.common import add_group, add_kind, run_jobs
+from simtune.cli.common import add_group, add_kind
+from simtune.cli.jobs import run_jobs
 
 
 def register(subparsers: argparse._SubParsersAction) -> None:
@@ -188,6 +189,13 @@ def add_arguments(
     )
     parser.add_argument("--trials", type=int, default=trials, help=f"trials per setting ({trials})")
     parser.add_argument(
+        "--first-trial",
+        type=int,
+        default=0,
+        help="index of the first trial (default 0; e.g. 5 for trials that no setting was "
+        "chosen on: trial k's seeds are the same in every directory)",
+    )
+    parser.add_argument(
         "--budget", type=int, default=budget, help=f"robot evaluations per trial ({budget})"
     )
     parser.add_argument(
@@ -221,6 +229,7 @@ def run(args: argparse.Namespace) -> int:
         convention=args.convention,
         storage=not args.no_storage,
         settings=args.settings,
+        first_trial=args.first_trial,
     )
     summary = run_jobs(
         run_trial,

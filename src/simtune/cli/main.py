@@ -14,15 +14,31 @@ from collections.abc import Sequence
 
 from simtune import __version__
 
-SUBCOMMAND_MODULES = (
+#: The library's commands (docs/architecture.md, "Library and reproduction").
+LIBRARY_COMMANDS = ("simtune.cli.study",)
+#: The paper's reproduction: registered when its layers (tasks, experiments, plots) are
+#: importable, so the library's `simtune study` works without them.
+REPRODUCTION_COMMANDS = (
     "simtune.cli.demo",
-    "simtune.cli.study",
     "simtune.cli.experiment",
     "simtune.cli.pretrain",
     "simtune.cli.bench",
     "simtune.cli.plot",
     "simtune.cli.figures",
 )
+SUBCOMMAND_MODULES = (REPRODUCTION_COMMANDS[0], *LIBRARY_COMMANDS, *REPRODUCTION_COMMANDS[1:])
+
+
+def _reproduction_installed() -> bool:
+    from importlib.util import find_spec
+
+    try:
+        return all(
+            find_spec(name) is not None
+            for name in ("simtune.tasks", "simtune.experiments", "simtune.plots")
+        )
+    except ImportError:
+        return False
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -37,8 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"simtune {__version__}")
     parser.add_argument("-v", "--verbose", action="count", default=0, help="more log output")
     subparsers = parser.add_subparsers(dest="command", metavar="COMMAND")
+    reproduction = _reproduction_installed()
     for name in SUBCOMMAND_MODULES:
-        importlib.import_module(name).register(subparsers)
+        if name in LIBRARY_COMMANDS or reproduction:
+            importlib.import_module(name).register(subparsers)
     return parser
 
 

@@ -17,7 +17,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from simtune.cli.common import add_group, add_kind
 
@@ -585,8 +585,8 @@ def _export(args: argparse.Namespace) -> int:
 
 
 def _report(args: argparse.Namespace) -> int:
-    from simtune.plots.study import write_report
     from simtune.storage.export import status
+    from simtune.storage.report import write_report
 
     with _load(args) as study:
         written = write_report(study.trials, status(study), args.out)
@@ -695,7 +695,7 @@ def _positive_seconds(text: str) -> float:
     from simtune.sources import check_timeout
 
     try:
-        return check_timeout(float(text))  # type: ignore[return-value]
+        return cast(float, check_timeout(float(text)))  # None only for None
     except ValueError as error:
         raise argparse.ArgumentTypeError(
             f"must be a positive number of seconds, got {text!r}"

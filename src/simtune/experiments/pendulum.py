@@ -308,8 +308,12 @@ def plan_trials(
     convention: str = "corrected",
     storage: bool = True,
     settings: Sequence[str] = SETTINGS,
+    first_trial: int = 0,
 ) -> list[tuple[dict[str, Any], Path]]:
-    """(job, result path) pairs for every setting and trial."""
+    """(job, result path) pairs for every setting and trial `first_trial` ..
+    `first_trial + trials - 1` (a trial's seeds depend on its index only)."""
+    if isinstance(first_trial, bool) or int(first_trial) != first_trial or first_trial < 0:
+        raise ValueError(f"first_trial must be a non-negative integer, got {first_trial!r}")
     unknown = [s for s in settings if s not in SETTINGS]
     if unknown:
         raise ValueError(f"unknown settings {unknown}; choose from {list(SETTINGS)}")
@@ -317,7 +321,7 @@ def plan_trials(
         raise ValueError(f"unknown configuration {config!r}; choose from {sorted(CONFIGS)}")
     store = str(out / "studies.sqlite3") if storage else None
     jobs = []
-    for trial in range(trials):
+    for trial in range(int(first_trial), int(first_trial) + trials):
         for setting in settings:
             job = TrialJob(setting, trial, budget, config, convention, store)
             jobs.append((asdict(job), out / "trials" / f"{setting}-{trial}.json"))

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from typing import Any, NamedTuple
+from typing import Any, NamedTuple, Self
 
 import numpy as np
 import torch
@@ -237,9 +237,7 @@ class MultiSourceDerivativeGP:
         return model
 
     # ------------------------------------------------------------------ construction helpers
-    def with_mean(
-        self, mean: float, offsets: Mapping[int, float] | None = None
-    ) -> MultiSourceDerivativeGP:
+    def with_mean(self, mean: float, offsets: Mapping[int, float] | None = None) -> Self:
         """The same model with constant prior mean `mean` (and, if given, these per-source
         offsets; otherwise the current ones), same data and factor."""
         if not math.isfinite(mean):
@@ -336,9 +334,7 @@ class MultiSourceDerivativeGP:
         offsets = {k: float(b) for k, b in zip(present, beta[1:].tolist(), strict=True)}
         return float(beta[0]), offsets
 
-    def _replace_data(
-        self, x: Tensor, y: Tensor, s: Tensor, factor: Tensor
-    ) -> MultiSourceDerivativeGP:
+    def _replace_data(self, x: Tensor, y: Tensor, s: Tensor, factor: Tensor) -> Self:
         clone = object.__new__(type(self))
         clone.__dict__.update(self.__dict__)
         clone.train_X, clone.train_Y, clone.train_source, clone._factor = x, y, s, factor
@@ -476,7 +472,7 @@ class MultiSourceDerivativeGP:
         return FunctionPosterior(mean, (prior_var - whitened.square().sum(0)).clamp_min(0.0))
 
     # ------------------------------------------------------------------ data updates
-    def condition(self, new_X: Any, new_Y: Any, new_source: Any = None) -> MultiSourceDerivativeGP:
+    def condition(self, new_X: Any, new_Y: Any, new_source: Any = None) -> Self:
         """Model with the observations appended, by a block extension of the Cholesky factor."""
         x_new = _check_points(new_X, self.dim, "new_X")
         y_new = _check_values(new_Y, x_new.shape[0], "new_Y")
@@ -501,7 +497,7 @@ class MultiSourceDerivativeGP:
             factor,
         )
 
-    def remove(self, index: int) -> MultiSourceDerivativeGP:
+    def remove(self, index: int) -> Self:
         """Model without observation `index`, by a rank-one update of the Cholesky factor."""
         keep = [i for i in range(self.n) if i != index]
         if len(keep) == self.n:

@@ -48,6 +48,8 @@ from simtune.models.kernels import DTYPE, SEKernel
 
 #: The scale factors of the hyperposterior, in the order of `z`.
 FACTORS = ("lengthscale", "outputscale", "noise", "gap")
+#: Every setting of a :class:`Hyperprior`.
+_SETTINGS = (*FACTORS, "samples", "ard", "fitted_noise", "fitted_ard")
 #: Newton iterations of the mode search (each one a gradient and a Hessian by autograd).
 _NEWTON_STEPS = 25
 #: The mode and the draws stay within this many prior standard deviations of the centre.
@@ -74,6 +76,14 @@ class Hyperprior:
         fitted_noise: the noise width when the robot's noise is not stated but taken from the
             simulator fit (hyperparameters="simulator"): the simulator says little about the
             robot's noise, so the robot data decide it (×12 per width).
+        fitted_ard: the least width of each lengthscale's own factor when the lengthscales
+            are taken from the simulator fit, added in quadrature to the fit's Fisher interval
+            (:func:`ard_uncertainty`). That interval is a local approximation and too narrow,
+            with heavier tails than a normal: on the development objectives 0-11 of `bench
+            calibration --misspecified` (d = 8, 96 fitted lengthscales) 8.3 % of the errors
+            were beyond 1.96 Fisher widths; with 0.2 added 5.2 % (the 95 % intervals cover
+            94.8 %, matching the commitment's α = 0.95). It also stands for the robot's shape
+            differing from the simulator's.
     """
 
     lengthscale: float = 0.35
@@ -83,10 +93,13 @@ class Hyperprior:
     samples: int = 16
     ard: float = 0.0
     fitted_noise: float = 2.5
+    fitted_ard: float = 0.2
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.ard, int | float) and math.isfinite(self.ard) and self.ard >= 0):
-            raise ValueError(f"hyperprior width ard must be finite and >= 0, got {self.ard!r}")
+        for name in ("ard", "fitted_ard"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ValueError(f"hyperprior width {name} must be finite and >= 0, got {value!r}")
         for name in (*FACTORS, "fitted_noise"):
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value > 0):
@@ -105,7 +118,10 @@ class Hyperprior:
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-serializable form."""
-        return {name: getattr(self, name) for name in (*FACTORS, "samples", "ard", "fitted_noise")}
+        return {
+            name: getattr(self, name)
+            for name in (*FACTORS, "samples", "ard", "fitted_noise", "fitted_ard")
+        }
 
     @classmethod
     def create(cls, value: Hyperprior | dict[str, Any] | None) -> Hyperprior:
@@ -115,7 +131,7 @@ class Hyperprior:
         if isinstance(value, Hyperprior):
             return value
         if isinstance(value, dict):
-            unknown = set(value) - {*FACTORS, "samples", "ard", "fitted_noise"}
+            unknown = set(value) - set(_SETTINGS)
             if unknown:
                 raise ValueError(f"unknown hyperprior settings {sorted(unknown)}")
             return cls(**value)
@@ -356,11 +372,13 @@ class _Evidence:
             # Prior variances of the levels / level_sd², and whether each scales with z_f or z_g.
             self.level_scales = [(model.kernel.outputscale, "outputscale")]
             for k in present:
-                gap = model.gaps.get(k)
-                if gap is None:
+                level_gap = model.gaps.get(k)
+                if level_gap is None:
                     self.level_scales.append((model.kernel.outputscale, "outputscale"))
                 else:
-                    self.level_scales.append((gap.outputscale, "gap" if k == gap_source else ""))
+                    self.level_scales.append(
+                        (level_gap.outputscale, "gap" if k == gap_source else "")
+                    )
         self.n = x.shape[0]
         self.scale = max(self.f_scale, 1e-12)
 

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -79,9 +79,9 @@ class ARS(Optimizer):
     method = "ars"
     Config = ARSConfig
 
-    def _start(self, x0: Any, config: ARSConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         #: The validated configuration (what `config()` stores, with `x0`).
-        self.settings = c = config
+        self.settings = c = cast(ARSConfig, config)
         self._setup(x0, c)
         nu, step_size, num_directions = c.nu, c.step_size, c.num_directions
         top_directions, scale_by_std = c.top_directions, c.scale_by_std

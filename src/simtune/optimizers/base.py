@@ -256,15 +256,15 @@ class Optimizer(ABC):
     Config: ClassVar[type[OptimizerConfig] | None] = None
     #: Sources this optimizer may ask for, besides "real".
     simulator_names: tuple[str, ...] = ()
+    #: What `inspect.signature(cls)` shows (set by `__init_subclass__`; declared for typing).
+    __signature__: ClassVar[inspect.Signature | None]
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
         # The constructor's signature is the configuration's fields (None: a class with its own
         # `__init__`, or without configuration, is inspected as written).
         own_init = "__init__" in cls.__dict__
-        cls.__signature__ = (  # type: ignore[attr-defined]
-            None if own_init or cls.Config is None else cls.Config.signature()
-        )
+        cls.__signature__ = None if own_init or cls.Config is None else cls.Config.signature()
 
     def __init__(self, x0: Any, **keywords: Any) -> None:
         """The optimizer of start point `x0` and the keyword arguments of `type(self).Config`."""
@@ -274,7 +274,12 @@ class Optimizer(ABC):
         self._start(x0, config.of_keywords(type(self).__name__, keywords))
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
-        """Set the optimizer up from `x0` and its validated `config` (`_setup` first)."""
+        """Set the optimizer up from `x0` and its validated `config` (`_setup` first).
+
+        `config` is always a `type(self).Config` (`__init__` makes one, `build` checks it), so
+        an override keeps this signature and narrows `config` to its own configuration class
+        with `typing.cast` (a subclass of such a method reads its `settings`, declared narrower).
+        """
         raise NotImplementedError(f"{type(self).__name__} does not implement _start")
 
     def _setup(self, x0: Any, config: OptimizerConfig) -> None:
@@ -398,7 +403,7 @@ class Optimizer(ABC):
         return {key: jsonable(value) for key, value in self._config.items()}
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Optimizer:
+    def from_config(cls, config: Mapping[str, Any]) -> Self:
         """A fresh optimizer built from `config()` output."""
         return cls(**dict(config))
 

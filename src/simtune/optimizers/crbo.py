@@ -36,7 +36,7 @@ import torch
 from scipy.optimize import minimize
 
 from simtune.models.kernels import DTYPE
-from simtune.optimizers.base import Routine
+from simtune.optimizers.base import OptimizerConfig, Routine
 from simtune.optimizers.gp_baseline import GPBaseline, GPBaselineConfig
 from simtune.threads import decision_threads
 
@@ -91,10 +91,11 @@ class CRBO(GPBaseline):
 
     method = "crbo"
     Config = CRBOConfig
+    settings: CRBOConfig
 
-    def _start(self, x0: Any, config: CRBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        gamma, beta = config.gamma, config.beta
+        gamma, beta = self.settings.gamma, self.settings.beta
         self.gamma = float(gamma)
         self.beta = float(beta)
         if self.ball_radius() is None:
@@ -156,10 +157,10 @@ class CRBO(GPBaseline):
         # Uniform in the inner ellipsoid, then out to twice its radius.
         scale = np.concatenate([uniform[:inner] ** (1.0 / self.dim), 1.0 + uniform[inner:]])
         samples = centres + radius * scale[:, None] * directions * self.kernel.lengthscale.numpy()
-        candidates = np.concatenate([data, samples])
+        points = np.concatenate([data, samples])
         if self.bounds is not None:
-            candidates = np.clip(candidates, self.bounds[0], self.bounds[1])
-        candidates = torch.as_tensor(candidates, dtype=DTYPE)
+            points = np.clip(points, self.bounds[0], self.bounds[1])
+        candidates = torch.as_tensor(points, dtype=DTYPE)
         with torch.no_grad():
             _, variance = self._ucb_and_variance(candidates)
         feasible = variance <= self.threshold**2 * (1 - _FEASIBILITY_MARGIN)

@@ -37,6 +37,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
+from simtune.optimizers.base import OptimizerConfig
 from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 
 #: How log EI is evaluated (the `posterior` argument).
@@ -91,10 +92,11 @@ class EIBO(GPBaseline):
 
     method = "ei-bo"
     Config = EIBOConfig
+    settings: EIBOConfig
 
-    def _start(self, x0: Any, config: EIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        self.posterior = config.posterior
+        self.posterior = self.settings.posterior
 
     #: A configuration stored before the `posterior` argument existed was recorded with the
     #: BoTorch model (:meth:`GPBaseline.from_config` fills it in), so old studies replay.

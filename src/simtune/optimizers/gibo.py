@@ -22,14 +22,14 @@ import math
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar, Self, TypedDict, cast
 
 import numpy as np
 import torch
 
 from simtune.acquisition.gradient_information import GradientInformation
 from simtune.acquisition.optimize import Maximum, maximize
-from simtune.hci import CONVENTIONS, CommitmentRule
+from simtune.hci import CONVENTIONS, CommitmentRule, Convention, Rule
 from simtune.models.fitting import hyperpriors_of
 from simtune.models.gp import MultiSourceDerivativeGP
 from simtune.models.hyperposterior import standard_normals
@@ -47,6 +47,9 @@ from simtune.optimizers.base import (
     check_direction,
     check_seed,
 )
+
+if TYPE_CHECKING:
+    from simtune.models.prior import Prior
 
 REAL = 0
 UNCOMMITTED = ("step", "stay", "best")
@@ -86,6 +89,14 @@ class _Gathering:
     previous: float = 0.0
     counts: Counter[int] = field(default_factory=Counter)
     source: int = REAL
+
+
+class _ModelParts(TypedDict):
+    """The point model's kernel, noise and gaps (keywords of its `rebuild`)."""
+
+    kernel: SEKernel
+    noise: torch.Tensor
+    gaps: dict[int, SEKernel]
 
 
 def _record_state(record: UpdateRecord) -> dict[str, Any]:
@@ -311,7 +322,13 @@ class HCIGIBOConfig(GIBOConfig):
 
     def commitment_rule(self) -> CommitmentRule:
         """The commitment rule these settings describe."""
-        return CommitmentRule(self.alpha, self.lipschitz, self.convention, self.rule, self.risk)  # type: ignore[arg-type]
+        return CommitmentRule(
+            self.alpha,
+            self.lipschitz,
+            cast(Convention, self.convention),  # CommitmentRule refuses any other value
+            cast(Rule, self.rule),
+            self.risk,
+        )
 
     @property
     def resolved_step_halvings(self) -> int:
@@ -408,12 +425,12 @@ class GIBO(Optimizer):
     Config: ClassVar[type[GIBOConfig]] = GIBOConfig
     settings: GIBOConfig
 
-    def _start(self, x0: Any, config: GIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         """Set the optimizer up from `config`; subclasses extend it (their state after GIBO's)."""
         check_config_class(type(self), config)
         #: The validated configuration (what `config()` stores, with `x0`).
-        self.settings = config
-        c = config
+        self.settings = cast(GIBOConfig, config)
+        c = self.settings
         self._setup(x0, c)
         from_sim = c.hyperparameters == "simulator"
         self._mean_from_first = c.mean_from_first
@@ -442,7 +459,8 @@ class GIBO(Optimizer):
         self.max_queries_per_step = (
             self.dim if c.max_queries_per_step is None else int(c.max_queries_per_step)
         )
-        self.window = self._default_window() if c.window == "auto" else c.window
+        # GIBOConfig: window is "auto", a positive count or None.
+        self.window = self._default_window() if c.window == "auto" else cast(int | None, c.window)
         self.normalize_step = bool(c.normalize_step)
         self.hyperparameters = c.hyperparameters
         self.hyperpriors = None if from_sim else hyperpriors_of(c, self.kernel)
@@ -454,7 +472,7 @@ class GIBO(Optimizer):
         self._hyper_cache: tuple[Any, Any] | None = None
         #: The stated hyperparameters (the hyperprior's centre) when the point model moved away
         #: from them (hyperparameters="simulator"); None: the model's own.
-        self._centre: dict[str, Any] | None = None
+        self._centre: _ModelParts | None = None
         self._contradicted: set[str] = set()
         self._hyperprior = c.resolved_hyperprior()
         self._hyperprior_base = self._hyperprior
@@ -730,7 +748,7 @@ class GIBO(Optimizer):
             raise ValueError(f"prior_design must be at least 2, got {design}")
         if not self.simulator_names:
             self.simulator_names = ("sim",)
-        self.prior = None
+        self.prior: Prior | None = None
         self._pairs: list[tuple[np.ndarray, float, float]] = []
         self._refined_pairs = 0
 
@@ -769,7 +787,8 @@ class GIBO(Optimizer):
                 self.kernel.outputscale,
                 prior.sim_noise,
             )
-            self._ard_sd = np.sqrt(self._ard_sd**2 + fit_sd**2)
+            floor = self._hyperprior.fitted_ard
+            self._ard_sd = np.sqrt(self._ard_sd**2 + fit_sd**2 + floor**2)
 
     def _install_prior(self, prior: Any) -> None:
         """Use the fitted prior wherever the user gave no value (mean in the user's direction)."""
@@ -786,7 +805,7 @@ class GIBO(Optimizer):
         # The hyperparameter posterior stays centred on these values while `_refine` moves the
         # point model's noise and gap.
         self._fitted_delta = self.delta
-        self._fitted_model = {
+        self._fitted_model: _ModelParts = {
             "kernel": self.model.kernel,
             "noise": self.model.noise.clone(),
             "gaps": dict(self.model.gaps),
@@ -805,11 +824,14 @@ class GIBO(Optimizer):
 
     def _refine(self) -> None:
         """The robot model from the real − sim pairs (hyperparameters="simulator";
-        docs/deviations.md H11): the robot noise (and S-HCI-GIBO's gap variance) at the mode of
-        the pairs' gap posterior (:func:`~simtune.models.hyperposterior.pair_posterior`: a GP
-        on real − sim with a constant offset, the fitted values as its prior), and the
-        hyperparameter posterior of the commitment re-centred on them with the pairs'
-        uncertainty as its widths. It replaces the earlier switches `narrow_on_gap` and
+        docs/deviations.md F3, H11): the pairs' posterior
+        (:func:`~simtune.models.hyperposterior.pair_posterior`: a GP on real − sim with a
+        constant offset, the fitted values as its prior) gives the robot noise (its mode of the
+        total noise, less the simulator's, at least half the total) and S-HCI-GIBO's gap
+        variance (moved only as far as the pairs reject the prior); the hyperparameter
+        posterior of the commitment is re-centred on them with the pairs' uncertainty as its
+        widths; the lengthscales and signal variance move only as far as the robot's own rows
+        reject the fit. It replaces the earlier switches `narrow_on_gap` and
         `robot_noise_floor`: an offset or white noise between robot and simulator moves the
         offset and the noise, never the lengthscales or δ, and the hyperprior bounds how far a
         few pairs can move the noise."""
@@ -836,11 +858,21 @@ class GIBO(Optimizer):
         )
         self.pair_estimate = posterior
         fitted = self._fitted_model
+        # The pairs measure the robot's and the simulator's noise together, V = σ_r² + σ_s²,
+        # and the robot's is what the simulator fit's own estimate σ̂_s² leaves of the mode of
+        # V. That estimate is itself uncertain, and often too high (the noise of a fit absorbs
+        # its misfit: on held-out objective 300 it was 1.9x the truth, and V − σ̂_s² left the
+        # robot almost noiseless, 2e-4 against 0.01). Where σ̂_s² claims more than half of V
+        # the pairs cannot tell which source has the noise, and the robot gets half.
         floor = 1e-6 * fitted["kernel"].outputscale
-        noise = max((self._fitted_noise + sim_noise) * posterior.factor("noise") - sim_noise, floor)
+        total = (self._fitted_noise + sim_noise) * posterior.factor("noise")
+        noise = max(total - sim_noise, 0.5 * total, floor)
         if "noise" in self._given:
             noise = float(fitted["noise"][REAL])
-        gap = self._initial_gap * posterior.factor("outputscale")
+        # The gap variance, like the lengthscales and the signal variance below, moves off its
+        # prior only as far as the pairs reject it (the factor nearest 1 within their 95 %
+        # interval): pairs that cluster within a fraction of a lengthscale barely see it vary.
+        gap = self._initial_gap * posterior.supported_factor("outputscale")
         # The hyperparameter posterior of the robot model starts from the fit with the pairs'
         # noise and gap, as wide as the pairs leave those (at least a quarter of a log unit).
         spread = posterior.summary()
@@ -867,17 +899,21 @@ class GIBO(Optimizer):
         # data reject them: then it takes the factor nearest 1 that the posterior's 95 %
         # interval admits (a robot that is rougher or varies more than the simulator narrows
         # the steps and δ only as far as its data demand; an offset or noise does not). δ and
-        # β follow. The noise and the gap are the posterior mode. Values the user gave stay.
-        hyper = self._hyperposterior()
-        length = 1.0 if "lengthscale" in self._given else hyper.supported_factor("lengthscale")
-        signal = 1.0 if "outputscale" in self._given else hyper.supported_factor("outputscale")
+        # β follow. Values the user gave stay.
+        robot = self._robot_evidence()
+        length = 1.0 if "lengthscale" in self._given else robot.supported_factor("lengthscale")
+        signal = 1.0 if "outputscale" in self._given else robot.supported_factor("outputscale")
         kernel = SEKernel(
             fitted["kernel"].lengthscale * length, fitted["kernel"].outputscale * signal
         )
+        # The noise and the gap: the pairs' values times the factor of the posterior of all
+        # rows centred on them (the robot's own rows tell its noise too): its mode for the
+        # noise, and for the gap the factor nearest 1 its interval admits, as above.
+        hyper = self._hyperposterior()
         noise_vector = noise_vector.clone()
         if "noise" not in self._given:
-            noise_vector[REAL] = noise * hyper.factor("noise")
-        gaps = self._refined_gaps(fitted["gaps"], gap * hyper.factor("gap"), length)
+            noise_vector[REAL] = max(noise * hyper.factor("noise"), 1e-6 * kernel.outputscale)
+        gaps = self._refined_gaps(fitted["gaps"], gap * hyper.supported_factor("gap"), length)
         self.kernel = kernel
         self.noise = float(noise_vector[REAL])
         self.model = self.model.rebuild(kernel=kernel, noise=noise_vector, gaps=gaps)
@@ -886,6 +922,39 @@ class GIBO(Optimizer):
         if "delta" not in self._given:
             self.delta = self._fitted_delta * length
         self._rescaled(length, signal)
+
+    def _robot_evidence(self) -> Any:
+        """The hyperparameter posterior of the robot's own rows (the point model's lengthscale
+        and signal factors): under the model the robot's values are f plus noise whatever the
+        simulators say, so their marginal likelihood is a valid, robot-only piece of evidence.
+        S-HCI-GIBO's full posterior would let the simulator's rows, which see the simulator's
+        smoothness and not the robot's, outvote the robot about its own roughness; for
+        HCI-GIBO (robot rows only) this is the commitment's posterior itself."""
+        model = self.model
+        rows = (model.train_source == model.target).nonzero().reshape(-1)
+        if rows.numel() == model.n:
+            return self._hyperposterior()
+        from simtune.models.hyperposterior import fit_hyperposterior
+
+        centre: Mapping[str, Any] = self._centre or {}
+        robot = MultiSourceDerivativeGP(
+            model.train_X[rows],
+            model.train_Y[rows],
+            model.train_source[rows],
+            kernel=centre.get("kernel", model.kernel),
+            noise=centre.get("noise", model.noise),
+            target=model.target,
+            n_sources=model.n_sources,
+            mean=model.mean,
+        )
+        return fit_hyperposterior(
+            robot,
+            self._hyperprior,
+            self._normals,
+            sources=() if self._estimate_mean else None,
+            level_sd=self._level_sd,
+            centre=self._sign * self.prior_mean,
+        )
 
     def _refined_gaps(
         self, gaps: Mapping[int, SEKernel], outputscale: float, length: float
@@ -1179,7 +1248,7 @@ class HCIGIBO(GIBO):
     Config = HCIGIBOConfig
     settings: HCIGIBOConfig
 
-    def _start(self, x0: Any, config: GIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
         c = self.settings
         self.commitment = c.commitment_rule()
@@ -1210,7 +1279,7 @@ class HCIGIBO(GIBO):
     }
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> GIBO:
+    def from_config(cls, config: Mapping[str, Any]) -> Self:
         """A fresh optimizer from `config()` output; a configuration stored before the
         calibrated commitment existed (no "commitment" key) is rebuilt with the behaviour it
         was recorded with, so old studies replay exactly."""

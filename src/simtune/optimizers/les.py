@@ -60,14 +60,15 @@ import functools
 import logging
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
-from typing import Any, ClassVar
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 import torch
 
 from simtune.acquisition.local_entropy import LocalEntropy
 from simtune.models.kernels import DTYPE
+from simtune.optimizers.base import OptimizerConfig
 from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
 from simtune.threads import decision_threads
 
@@ -132,14 +133,15 @@ class LES(GPBaseline):
 
     method = "les"
     Config = LESConfig
+    settings: LESConfig
 
     #: A configuration stored before the `query` argument existed was recorded with the
     #: continuous maximization (:meth:`GPBaseline.from_config` fills it in).
     LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"query": "continuous"}
 
-    def _start(self, x0: Any, config: LESConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = config
+        c = self.settings
         self.num_path_samples = int(c.num_path_samples)
         self.num_descent_steps = int(c.num_descent_steps)
         self.learning_rate = float(c.learning_rate)
@@ -217,6 +219,14 @@ class SampledPaths:
     mean: torch.Tensor  # m
     points: torch.Tensor  # n x d
     update_weights: torch.Tensor  # L x n
+
+    if TYPE_CHECKING:  # derived in `__post_init__`, not fields (declared for the type checker)
+        _scaled_frequencies: torch.Tensor = field(init=False)
+        _sine: torch.Tensor = field(init=False)
+        _cosine: torch.Tensor = field(init=False)
+        _scaled_points: torch.Tensor = field(init=False)
+        _inverse_lengthscale_squared: torch.Tensor = field(init=False)
+        _point_norms: torch.Tensor = field(init=False)
 
     def __post_init__(self) -> None:
         # Derived once per draw (the ascent evaluates the gradient P times).

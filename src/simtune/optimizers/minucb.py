@@ -30,7 +30,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 import torch
@@ -38,6 +38,7 @@ import torch
 from simtune.acquisition.confidence import LookAheadBound, LowerBound, lower_bound
 from simtune.acquisition.optimize import Acquisition
 from simtune.models.kernels import as_float64
+from simtune.optimizers.base import OptimizerConfig
 from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
 
 #: How L-BFGS-B gets the bounds' gradients (the `gradient` argument).
@@ -85,13 +86,13 @@ class MinUCB(GIBO):
     Config = MinUCBConfig
     settings: MinUCBConfig
 
-    def _start(self, x0: Any, config: GIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
         self.beta = float(self.settings.beta)
         self.gradient = self.settings.gradient
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> GIBO:
+    def from_config(cls, config: Mapping[str, Any]) -> Self:
         """A fresh optimizer from `config()` output; a configuration stored before the
         `gradient` argument existed was recorded with autograd, so old studies replay."""
         return super().from_config({"gradient": "autograd", **dict(config)})

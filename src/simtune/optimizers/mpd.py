@@ -22,6 +22,7 @@ from typing import Any, ClassVar
 import numpy as np
 
 from simtune.acquisition.descent import ExpectedAscent, most_probable_ascent
+from simtune.optimizers.base import OptimizerConfig
 from simtune.optimizers.gibo import GIBO, GIBOConfig, UpdateRecord
 
 
@@ -65,7 +66,7 @@ class MPD(GIBO):
     Config = MPDConfig
     settings: MPDConfig
 
-    def _start(self, x0: Any, config: GIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
         self.threshold = float(self.settings.threshold)
         self.walk_step = float(self.settings.walk_step)

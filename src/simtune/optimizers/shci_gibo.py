@@ -27,15 +27,15 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self, cast
 
 import torch
 
 from simtune.models.gp import MultiSourceDerivativeGP
 from simtune.models.kernels import DTYPE, SEKernel
 from simtune.models.prior import SIM_NOISE_FLOOR
-from simtune.optimizers.base import check_bounds
-from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, GIBOConfig, HCIGIBOConfig
+from simtune.optimizers.base import OptimizerConfig, check_bounds
+from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, HCIGIBOConfig
 
 #: The simulator-noise floor (× σ_f²) of studies stored before `sim_noise_floor` existed.
 LEGACY_SIM_NOISE_FLOOR = 1e-6
@@ -173,18 +173,18 @@ class SHCIGIBO(HCIGIBO):
     settings: SHCIGIBOConfig
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> SHCIGIBO:
+    def from_config(cls, config: Mapping[str, Any]) -> Self:
         """A fresh optimizer from `config()` output; a configuration stored before
         `sim_noise_floor` existed fitted its simulator noise with the floor 1e-6 · σ_f² and is
         rebuilt with it, so old studies replay exactly."""
         config = dict(config)
         config.setdefault("sim_noise_floor", LEGACY_SIM_NOISE_FLOOR)
-        return super().from_config(config)  # type: ignore[return-value]
+        return super().from_config(config)
 
     #: The simulator priors once the simulator fit filled them in (hyperparameters="simulator").
     _fitted_priors: dict[str, SimulatorPrior] | None = None
 
-    def _start(self, x0: Any, config: GIBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
         c = self.settings
         self.gap_on = c.gap_on
@@ -204,8 +204,10 @@ class SHCIGIBO(HCIGIBO):
         # The published dual model keeps every observation (its window clip is dead code).
         return None if self.settings.convention == "reference" else 5 * self.dim
 
+    # A read-only property over the base's writable attribute (no stub at fault: the one
+    # assignment, in GIBO's `_setup_prior`, runs only without simulators, never here).
     @property
-    def simulator_names(self) -> tuple[str, ...]:  # type: ignore[override]
+    def simulator_names(self) -> tuple[str, ...]:  # type: ignore[override]  # read-only, see above
         return tuple(self.settings.priors)
 
     @property
@@ -266,7 +268,7 @@ class SHCIGIBO(HCIGIBO):
             )
         self._fitted_beta = self.beta
         first = self._priors[self._prior_source]
-        self._initial_gap = float(first.outputscale)  # type: ignore[arg-type]
+        self._initial_gap = float(first.outputscale)
 
     def _gap_index(self) -> int:
         return REAL if self.gap_on == "real" else 1 + self.simulator_names.index(self._prior_source)
@@ -336,8 +338,8 @@ def _simulator_priors(
         if not priors:
             raise ValueError("simulators must name at least one simulator")
     elif fitted:
-        # Filled in from the simulator fit (None: not given).
-        priors = {"sim": SimulatorPrior(lengthscale, outputscale, noise)}  # type: ignore[arg-type]
+        # Filled in from the simulator fit (None: not given; `_install_prior` replaces it).
+        priors = {"sim": SimulatorPrior(lengthscale, cast(float, outputscale), noise)}
     else:
         if lengthscale is None or outputscale is None:
             raise ValueError("S-HCI-GIBO needs sim_lengthscale and sim_outputscale (or simulators)")

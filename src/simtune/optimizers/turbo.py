@@ -45,7 +45,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar
+from typing import Any, ClassVar, Self
 
 import numpy as np
 import torch
@@ -56,6 +56,7 @@ from simtune.models.linalg import robust_cholesky
 from simtune.models.pathwise import DEFAULT_FEATURES, pathwise_sample
 from simtune.optimizers.base import (
     Observation,
+    OptimizerConfig,
     Query,
     Routine,
     StateError,
@@ -157,10 +158,13 @@ class TuRBO(GPBaseline):
 
     method = "turbo"
     Config = TuRBOConfig
+    settings: TuRBOConfig
+    #: Never None: TuRBO needs bounds (`BoundedGPBaselineConfig`).
+    bounds: tuple[np.ndarray, np.ndarray]
 
-    def _start(self, x0: Any, config: TuRBOConfig) -> None:
+    def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = config
+        c = self.settings
         acquisition, sampler, n_features, centre = c.acquisition, c.sampler, c.n_features, c.centre
         length_init, length_min, length_max = c.length_init, c.length_min, c.length_max
         success_tolerance, failure_tolerance = c.success_tolerance, c.failure_tolerance
@@ -199,7 +203,7 @@ class TuRBO(GPBaseline):
         self._recommended: tuple[tuple[int, SEKernel], np.ndarray] | None = None
 
     @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> TuRBO:
+    def from_config(cls, config: Mapping[str, Any]) -> Self:
         """A fresh optimizer from `config()` output; a configuration stored before the centre
         rule existed (no "centre" key) is rebuilt with the settings it was recorded with
         (`LEGACY_DEFAULTS` under its own keys), so old studies replay exactly."""

@@ -58,12 +58,26 @@ class LeaseHolder:
         )
 
     def stale_reason(self) -> str | None:
-        """Why this lease no longer protects a live runner (None: it does)."""
+        """Why this lease no longer protects a live runner (None: it does).
+
+        On this host the runner's PID decides, before the heartbeat: a paused runner
+        (`kill -STOP`, a debugger, a suspended laptop) whose heartbeat lapsed still holds the
+        study, and taking it over would run its rollout a second time once it continues. On
+        another host only the heartbeat can tell; one from the future (a clock set back, or
+        forward on the writer) counts as stale once it is more than STALE_AFTER ahead.
+        """
+        if self.host == hostname():
+            if not pid_alive(self.pid):
+                return f"process {self.pid} no longer exists on this host"
+            return None
         age = time.time() - self.heartbeat
         if age > STALE_AFTER:
             return f"its heartbeat is {age:.0f} s old (stale after {STALE_AFTER:g} s)"
-        if self.host == hostname() and not pid_alive(self.pid):
-            return f"process {self.pid} no longer exists on this host"
+        if age < -STALE_AFTER:
+            return (
+                f"its heartbeat is {-age:.0f} s in the future (this host's clock or the "
+                f"runner's is wrong; stale beyond {STALE_AFTER:g} s)"
+            )
         return None
 
     def live_evaluator(self, grace: float = 0.0) -> int | None:
@@ -220,7 +234,11 @@ class Lease:
         """
         try:
             with self._connection.write(f"record the evaluator of study {self._name!r}"):
-                self._update("evaluator_pid = ?, heartbeat = ?", (pid, time.time()))
+                kept = self._update("evaluator_pid = ?, heartbeat = ?", (pid, time.time()))
+                if not kept and pid is not None:
+                    # The lease is no longer this runner's: another one took it over.
+                    self._lost.set()
+                    self.check()
         except StorageError as error:
             if pid is not None:
                 raise

@@ -15,6 +15,7 @@ import importlib.metadata
 import json
 import logging
 import platform
+from typing import cast
 
 import numpy as np
 
@@ -77,7 +78,8 @@ def apply_event(optimizer: Optimizer, event: Event, header: StudyHeader) -> None
         return
     try:
         if event.kind == "tell":
-            optimizer.tell(event.query_id, event.value, theta=event.theta)  # type: ignore[arg-type]
+            # A tell event has a value (and `tell` refuses a missing one like any bad value).
+            optimizer.tell(event.query_id, cast(float, event.value), theta=event.theta)
         else:
             optimizer.fail(event.query_id, event.reason or "")
     except (SimtuneError, ValueError, RuntimeError) as error:

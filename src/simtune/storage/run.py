@@ -65,14 +65,13 @@ def optimize(
             so far are in `error.result` (a stored run also stores the failure, and the next
             run retries it).
     """
-    options = {
-        "budget": budget,
-        "max_sim_evaluations": max_sim_evaluations,
-        "callback": callback,
-        "progress": progress,
-    }
     # Refuse bad arguments before a study is created for them.
-    run = loop.RunOptions(**options)
+    run = loop.RunOptions(
+        budget=budget,
+        max_sim_evaluations=max_sim_evaluations,
+        callback=callback,
+        progress=progress,
+    )
     sources = loop.resolve_sources(optimizer, real, sim, sims)
     if storage is None and study is None:
         return loop.run_in_memory(optimizer, sources, run)
@@ -80,7 +79,15 @@ def optimize(
         raise ValueError("optimize(storage=...) needs study=NAME, the study's name in the file")
     path = default_storage() if storage is None else storage
     with Study.create(path, study, optimizer, budget=budget, load_if_exists=True) as stored:
-        return stored.optimize(real, sim=sim, sims=sims, **options)
+        return stored.optimize(
+            real,
+            sim=sim,
+            sims=sims,
+            budget=budget,
+            max_sim_evaluations=max_sim_evaluations,
+            callback=callback,
+            progress=progress,
+        )
 
 
 def run_study(

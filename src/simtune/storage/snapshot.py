@@ -266,6 +266,7 @@ def _check_against_events(optimizer: Optimizer, events: list[Event]) -> None:
             or (query.source, query.update, query.role, query.attempt)
             != (ask.source, ask.update, ask.role, ask.attempt)
             or value != tell.value
+            or tell.theta is None
             or not np.array_equal(query.theta, tell.theta)
         ):
             raise StateError(f"its told value of query {tell.query_id} differs from the events")

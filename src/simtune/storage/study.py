@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping
 from contextlib import nullcontext
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -57,10 +57,11 @@ from simtune.storage.errors import (
     RejectedTellError,
     StorageError,
     StoreNotFoundError,
+    StudyBusyError,
     StudyExistsError,
     StudyNotFoundError,
 )
-from simtune.storage.lease import Lease
+from simtune.storage.lease import Lease, read_lease
 from simtune.storage.records import (
     Event,
     StudyHeader,
@@ -111,6 +112,8 @@ class Study(StudyView):
         self._n_retracted = 0
         self._use_snapshots = True
         self._versions = installed_versions()
+        #: The lease while this object runs the study (:meth:`optimize`), else None.
+        self._running: Lease | None = None
         #: How the optimizer was rebuilt on opening: from the snapshot, or by replay and why.
         self.snapshot_note = ""
 
@@ -346,6 +349,7 @@ class Study(StudyView):
                     # terminal told the same query, or undid a value): then this state is not
                     # the file's, so nothing is written and the tell starts again from the file.
                     study_id = self._header.study_id
+                    self._check_writer(f"record the value of query {pending.id}")
                     raced = last_seq(self._connection, study_id) != event.seq - 1 or (
                         count_retracted(self._connection, study_id) != self._n_retracted
                     )
@@ -378,6 +382,7 @@ class Study(StudyView):
             self.sync()
             pending = self._optimizer.check_fail(identifier)
             self._check_asked(pending)
+            self._check_writer(f"record the failure of query {pending.id}")
             event = Event(self._next_seq, "fail", pending.id, now(), reason=str(reason))
             insert_event(self._connection, self._header.study_id, event)
         self._apply(event)
@@ -439,16 +444,39 @@ class Study(StudyView):
         sources = {name: checked_source(source, name) for name, source in given.items()}
         holding = nullcontext(lease) if lease is not None else self.lease()
         with holding as held:
-            if self.budget != budget:
-                logger.info("study %r: budget %s -> %d", self.name, self.budget, budget)
-                self.set_budget(budget)
-            told = [t for t in self.trials if t.state == "told"]
-            history = [
-                Evaluation(t.id, t.theta_run, t.source, t.value, t.update, t.role)  # type: ignore[arg-type]
-                for t in told
-            ]
-            result = Result(self.theta, history=history, optimizer=self._optimizer)
-            loop.run_loop(_Leased(self, held), sources, result, run, failures)
+            self._running = held
+            try:
+                return self._run_leased(held, budget, sources, run, failures)
+            finally:
+                self._running = None
+
+    def _run_leased(
+        self,
+        held: Lease,
+        budget: int,
+        sources: Mapping[str, Any],
+        run: RunOptions,
+        failures: RetryPolicy,
+    ) -> Result:
+        """The loop of :meth:`optimize`, while this object holds the lease `held`."""
+        if self.budget != budget:
+            logger.info("study %r: budget %s -> %d", self.name, self.budget, budget)
+            self.set_budget(budget)
+        told = [t for t in self.trials if t.state == "told"]
+        # A told trial has its value and the θ run.
+        history = [
+            Evaluation(
+                t.id,
+                cast(np.ndarray, t.theta_run),
+                t.source,
+                cast(float, t.value),
+                t.update,
+                t.role,
+            )
+            for t in told
+        ]
+        result = Result(self.theta, history=history, optimizer=self._optimizer)
+        loop.run_loop(_Leased(self, held), sources, result, run, failures)
         return result
 
     def set_budget(self, budget: int | None) -> None:
@@ -456,6 +484,7 @@ class Study(StudyView):
         self._check_usable()
         budget = check_budget(budget)
         with self._connection.write(f"change the budget of {self.name!r}"):
+            self._check_writer("change its budget")
             update_budget(self._connection, self._header.study_id, budget)
         self._header = replace(self._header, budget=budget)
         logger.info("study %r: budget set to %s", self.name, budget)
@@ -479,6 +508,32 @@ class Study(StudyView):
             self._write_snapshot(self._seen_seq, self._events)
         logger.info("study %r: retracted the value of query %d", self.name, undone.trial.id)
         return undone.trial
+
+    def _check_writer(self, action: str) -> None:
+        """One writer per study (call inside the write transaction): while this object runs
+        the study (:meth:`optimize`), the lease must still be its own (a fencing token: a
+        runner that was paused and taken over never commits over the new one); otherwise no
+        other live runner may hold it (a tell from a second terminal would race the rollout).
+
+        Raises:
+            StudyBusyError: nothing is written then.
+        """
+        holder = read_lease(self._connection, self._header.study_id)
+        running = self._running
+        if running is not None:
+            if holder is None or holder.owner != running.owner:
+                taken = "released" if holder is None else f"taken over by {holder.describe()}"
+                raise StudyBusyError(
+                    f"cannot {action}: the runner lease of study {self.name!r} was {taken} "
+                    "while this runner held it; stopping. Nothing was written"
+                )
+            return
+        if holder is not None and holder.stale_reason() is None:
+            raise StudyBusyError(
+                f"cannot {action}: study {self.name!r} in {self._connection.path} is being run "
+                f"by {holder.describe()}; stop that run first (or let it record the result). "
+                "Nothing was written"
+            )
 
     def lease(self) -> Lease:
         """The runner lease of this study (use as `with study.lease(): ...` while running it).

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterable
-from typing import Any
+from typing import Any, cast
 
 from simtune.errors import UnknownQueryError
 from simtune.optimizers.base import Query
@@ -82,7 +82,8 @@ class StudyView:
         """Best told real evaluation in the study's direction (None before any)."""
         real = [t for t in self.trials if t.state == "told" and t.source == "real"]
         sign = -1.0 if self._header.direction == "minimize" else 1.0
-        return max(real, key=lambda t: sign * float(t.value), default=None)  # type: ignore[arg-type]
+        # A told trial has a value.
+        return max(real, key=lambda t: sign * float(cast(float, t.value)), default=None)
 
     @property
     def pending(self) -> Query | None:

@@ -11,7 +11,7 @@ import csv
 import json
 from collections.abc import Mapping, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from simtune.storage.export import update_table
 from simtune.storage.records import Trial
@@ -60,7 +60,7 @@ def progress_figure(trials: Sequence[Trial], direction: str, *, title: str = "")
     """The figure of :func:`plot_progress`."""
     told = [t for t in trials if t.state == "told"]
     real = [t for t in told if t.source == "real"]
-    values = [float(t.value) for t in real]  # type: ignore[arg-type]
+    values = [float(cast(float, t.value)) for t in real]  # a told trial has a value
     pick = min if direction == "minimize" else max
     best = [pick(values[: i + 1]) for i in range(len(values))]
     steps = list(range(1, len(values) + 1))
@@ -80,7 +80,7 @@ def progress_figure(trials: Sequence[Trial], direction: str, *, title: str = "")
         if trial.source == "real":
             n_real += 1
         else:  # after the n_real-th real evaluation
-            sim_points.append((n_real + 0.5, float(trial.value)))  # type: ignore[arg-type]
+            sim_points.append((n_real + 0.5, float(cast(float, trial.value))))
     if sim_points:
         axes.plot(
             *zip(*sim_points, strict=True),
