@@ -14,19 +14,17 @@ import subprocess
 import sys
 from pathlib import Path
 
+from simtune.cli.main import REPRODUCTION_COMMANDS
+
 SOURCE = Path(__file__).resolve().parents[1] / "src" / "simtune"
-#: Packages and modules of the reproduction, as dotted names under `simtune`.
+#: Packages and modules of the reproduction, as dotted names under `simtune`: its layers, the
+#: commands `simtune` registers only when they are importable, and the job runner they share.
 REPRODUCTION = (
     "simtune.tasks",
     "simtune.experiments",
     "simtune.plots",
-    "simtune.cli.demo",
-    "simtune.cli.experiment",
-    "simtune.cli.pretrain",
-    "simtune.cli.bench",
-    "simtune.cli.plot",
-    "simtune.cli.figures",
     "simtune.cli.jobs",
+    *REPRODUCTION_COMMANDS,
 )
 
 
