@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from simtune.experiments.metrics import running_best
-from simtune.experiments.pendulum import CONFIGS, LEVELS, SETTINGS, reward_table
+from simtune.experiments.pendulum import (
+    CONFIGS,
+    LEVELS,
+    SETTINGS,
+    commitment_table,
+    committed_steps,
+    reward_table,
+)
 from simtune.storage.export import stored_studies
 
 
@@ -45,6 +52,7 @@ def test_experiment_writes_table_figures_and_one_study_per_trial(tmp_path: Path)
         assert record["n_real"] == 4
         if record["job"]["setting"] != "hci-sim":
             assert len(record["levels"]) == 5  # θ₀ plus one value per robot evaluation
+        assert all(isinstance(u["level"], float) for u in record["updates"])
     shci = next(r for r in records if r["job"]["setting"] == "shci-real")
     assert shci["n_sim"] > 0
     studies = stored_studies(out / "studies.sqlite3")
@@ -267,3 +275,37 @@ def test_the_trade_off_counts_the_incumbent_only_where_an_update_evaluated_it() 
     np.testing.assert_array_equal(reals[0], [2, 0, 2])
     np.testing.assert_array_equal(sims[0], [4, 2, 0])
     assert reals[1, 0] == 1 and np.isnan(reals[1, 1])
+
+
+def _update(theta: list[float], committed: bool, probability: float | None, level: float) -> dict:
+    return {"theta": theta, "committed": committed, "probability": probability, "level": level}
+
+
+def test_the_commitment_table_counts_committed_steps_that_raise_the_level() -> None:
+    """Hand-built record: update 0 commits (0.2 → 0.3, improves), 1 does not commit, 2 commits
+    but does not move θ* (not a step), 3 commits at 0.96 and loses (0.3 → 0.25), 4 commits and
+    its step ends at the final θ (0.25 → 0.4); a record without stored levels looks them up
+    among the per-evaluation θ*."""
+    record = {
+        "job": {"setting": "hci-real"},
+        "updates": [
+            _update([0.0], True, 0.97, 0.2),
+            _update([1.0], False, None, 0.3),
+            _update([1.0], True, 0.99, 0.3),
+            _update([1.0], True, 0.96, 0.3),
+            _update([2.0], True, 0.95, 0.25),
+        ],
+        "final_theta": [3.0],
+        "final_level": 0.4,
+        "thetas": [[0.0], [1.0], [2.0], [3.0]],
+        "levels": [0.2, 0.3, 0.25, 0.4],
+    }
+    assert committed_steps(record) == [(0.97, 0.2, 0.3), (0.96, 0.3, 0.25), (0.95, 0.25, 0.4)]
+    old = json.loads(json.dumps(record))
+    for update in old["updates"]:
+        del update["level"]
+    assert committed_steps(old) == committed_steps(record)
+    (row,) = commitment_table([record, {**record, "job": {"setting": "hci-sim"}}])
+    assert row["setting"] == "hci-real" and row["committed steps"] == 3
+    assert row["improve f"] == pytest.approx(2 / 3)
+    assert row["mean stated"] == pytest.approx((0.97 + 0.96 + 0.95) / 3)

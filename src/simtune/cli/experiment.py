@@ -245,7 +245,7 @@ def run(args: argparse.Namespace) -> int:
 def report(out: Path, paths: list[Path]) -> dict[str, Any]:
     """Print the table next to the paper's, write it and the figures; return the table rows."""
     from simtune.experiments.metrics import markdown_table, write_table
-    from simtune.experiments.pendulum import LEVELS, PAPER_TABLE, reward_table
+    from simtune.experiments.pendulum import LEVELS, PAPER_TABLE, commitment_table, reward_table
     from simtune.plots.pendulum import plot_progress, plot_trade_off, plot_trajectories
 
     records = [json.loads(p.read_text()) for p in paths if p.exists()]
@@ -285,6 +285,11 @@ def report(out: Path, paths: list[Path]) -> dict[str, Any]:
                 f"{row['final level on reality']:.3f} ± {row['std']:.3f} "
                 f"({row['trials']} trial{'s' if row['trials'] != 1 else ''})"
             )
+    commitment = commitment_table(records)
+    if commitment:
+        write_table(commitment, out / "commitment.csv", out / "commitment.md")
+        print("Committed steps that raised the robot's expected reward level:")
+        print(markdown_table(commitment, digits=3))
     figures = plot_progress(records, out / "progress")
     shci = [r for r in records if r["job"]["setting"] == "shci-real"]
     if shci:

@@ -277,6 +277,9 @@ def run_trial(job_dict: dict[str, Any]) -> dict[str, Any]:
                 "committed": u.committed,
                 "probability": u.probability,
                 "theta": u.theta.tolist(),
+                # The reward level of the update's starting θ* (the commitment table compares it
+                # with the next update's).
+                "level": task.score(u.theta),
                 # Whether this update evaluated θ* on the robot (the trade-off figure counts it).
                 "incumbent": u.incumbent,
             }
@@ -356,6 +359,65 @@ def reward_table(records: Sequence[dict[str, Any]], levels: Sequence[float] = LE
                 "trials": len(sim_only),
                 "final level on reality": float(np.mean(levels_reached)),
                 "std": float(np.std(levels_reached)),
+            }
+        )
+    return rows
+
+
+def _update_level(record: dict[str, Any], update: dict[str, Any]) -> float | None:
+    """The level of an update's starting θ* (stored since issue 27; for older records looked up
+    among the per-evaluation θ*, None if it is not among them)."""
+    if update.get("level") is not None:
+        return float(update["level"])
+    theta = np.asarray(update["theta"])
+    for guess, level in zip(record["thetas"], record["levels"], strict=True):
+        if np.array_equal(np.asarray(guess), theta):
+            return float(level)
+    return None
+
+
+def committed_steps(record: dict[str, Any]) -> list[tuple[float, float, float]]:
+    """(stated probability, level before, level after) of each committed update that moved θ*,
+    the step from an update's starting θ* to the next update's (the last one's to the final θ).
+
+    The promise of the commitment (docs/calibration.md) is that a fraction α of these improve
+    the robot's expected cost; the pendulum's reward level is its affine, decreasing image, so
+    a step improves f exactly when the level rises."""
+    updates = record["updates"]
+    steps = []
+    for i, update in enumerate(updates):
+        if not update["committed"] or update["probability"] is None:
+            continue
+        after_theta = updates[i + 1]["theta"] if i + 1 < len(updates) else record["final_theta"]
+        if np.array_equal(np.asarray(after_theta), np.asarray(update["theta"])):
+            continue
+        before = _update_level(record, update)
+        after = (
+            _update_level(record, updates[i + 1])
+            if i + 1 < len(updates)
+            else float(record["final_level"])
+        )
+        if before is not None and after is not None:
+            steps.append((float(update["probability"]), before, after))
+    return steps
+
+
+def commitment_table(records: Sequence[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per robot setting: committed steps, the fraction that raised the reward level, and the
+    mean stated probability of improvement (the calibration check of the pendulum)."""
+    rows = []
+    for setting in ("hci-real", "shci-real", *PEER_SETTINGS):
+        runs = [r for r in records if r["job"]["setting"] == setting]
+        steps = [s for r in runs for s in committed_steps(r)]
+        if not steps:
+            continue
+        rows.append(
+            {
+                "setting": setting,
+                "trials": len(runs),
+                "committed steps": len(steps),
+                "improve f": float(np.mean([after > before for _, before, after in steps])),
+                "mean stated": float(np.mean([p for p, _, _ in steps])),
             }
         )
     return rows
