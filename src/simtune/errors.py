@@ -51,5 +51,10 @@ class ReplayError(SimtuneError, RuntimeError):
     """Replaying stored events did not reproduce the stored queries."""
 
 
+class MissingDependencyError(SimtuneError, ImportError):
+    """An optional dependency of a feature is not installed, or too old; the message names it
+    and the extra that installs it (for example ``pip install 'simtune[report]'``)."""
+
+
 class CommitmentInfeasibleWarning(UserWarning):
     """The HCI commitment can never hold with the given Lipschitz constant and step size."""

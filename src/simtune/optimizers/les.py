@@ -57,8 +57,10 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.metadata
 import logging
 import math
+import re
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, ClassVar
@@ -67,6 +69,7 @@ import numpy as np
 import torch
 
 from simtune.acquisition.local_entropy import LocalEntropy
+from simtune.errors import MissingDependencyError
 from simtune.models.kernels import DTYPE
 from simtune.optimizers.base import OptimizerConfig
 from simtune.optimizers.gp_baseline import BoundedGPBaselineConfig, GPBaseline
@@ -76,6 +79,26 @@ logger = logging.getLogger(__name__)
 
 #: The query rules of LES (the `query` argument).
 QUERY_RULES = ("support", "continuous")
+#: The first BoTorch release with botorch_community's `LocalEntropySearch` (`simtune[les]`);
+#: the library itself needs an older BoTorch only.
+BOTORCH_FOR_LES = (0, 18)
+
+
+def missing_library() -> str | None:
+    """Why LES cannot run with the installed BoTorch (None when it can)."""
+    try:
+        installed = importlib.metadata.version("botorch")
+    except importlib.metadata.PackageNotFoundError:
+        installed = None
+    release = tuple(int(part) for part in re.findall(r"\d+", installed or "")[:2])
+    if installed is not None and release >= BOTORCH_FOR_LES:
+        return None
+    needed = ".".join(map(str, BOTORCH_FOR_LES))
+    return (
+        f"LES needs BoTorch >= {needed} (botorch_community's LocalEntropySearch); installed: "
+        f"{'no botorch' if installed is None else 'botorch ' + installed}. "
+        "Install it with: pip install 'simtune[les]'"
+    )
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -140,6 +163,9 @@ class LES(GPBaseline):
     LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"query": "continuous"}
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
+        reason = missing_library()
+        if reason is not None:  # at construction, not at the first decision
+            raise MissingDependencyError(reason)
         super()._start(x0, config)
         c = self.settings
         self.num_path_samples = int(c.num_path_samples)

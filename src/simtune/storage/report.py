@@ -13,6 +13,7 @@ from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
+from simtune.errors import MissingDependencyError
 from simtune.storage.export import update_table
 from simtune.storage.records import Trial
 
@@ -172,6 +173,12 @@ def _write_table(table: Sequence[Mapping[str, Any]], out: Path) -> list[Path]:
 
 
 def _figure() -> Any:
-    from matplotlib.figure import Figure
+    try:
+        from matplotlib.figure import Figure
+    except ImportError as error:  # an optional dependency of the library: `simtune[report]`
+        raise MissingDependencyError(
+            "the study report draws its figures with matplotlib, which is not installed: "
+            "pip install 'simtune[report]'"
+        ) from error
 
     return Figure(figsize=(7, 4))
