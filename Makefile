@@ -11,14 +11,18 @@ OUT ?= results/demo
 PYTEST := OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MKL_NUM_THREADS=1 $(PY) -m pytest
 WORKERS ?= 2
 
-.PHONY: install demo test test-integration test-slow test-blas test-all typecheck docs lint format bench clean
+LOCK := requirements/lock.txt
 
-# torch is pinned in the same pip call as everything else: an unpinned resolve pulls a
-# multi-GB CUDA build of a newer torch.
-$(STAMP): pyproject.toml
+.PHONY: install demo test test-integration test-slow test-blas test-all test-lowest \
+	check-foreign-torch lock typecheck docs lint format bench clean
+
+# The library, the paper's reproduction (with its MuJoCo tasks) and the development tools,
+# every package at its version in the lock (torch==2.13.0 among them, in the same pip call as
+# everything else: an unpinned resolve pulls a multi-GB CUDA build of a newer torch).
+$(STAMP): pyproject.toml $(LOCK)
 	$(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install --quiet --upgrade pip
-	$(PY) -m pip install --quiet "torch==2.13.0" -e ".[dev,mujoco]"
+	$(PY) -m pip install --quiet -c $(LOCK) -e ".[reproduction,mujoco,dev]"
 	touch $(STAMP)
 
 install: $(STAMP)
@@ -45,6 +49,20 @@ test-blas: $(STAMP)
 
 test-all: test test-integration test-slow
 
+# The library alone (no reproduction) in a new venv (.venv-lowest) on the lowest versions of
+# its dependencies (requirements/lowest.txt), and its part of the default tier.
+test-lowest:
+	PYTHON=$(PYTHON) WORKERS=$(WORKERS) scripts/test_lowest.sh
+
+# The library's wheel installed into a new venv (.venv-foreign) that already holds another
+# torch: torch must stay, and the README's library example must run.
+check-foreign-torch:
+	PYTHON=$(PYTHON) scripts/check_foreign_torch.sh
+
+# Regenerate requirements/lock.txt from the extras' pins (review the diff before committing).
+lock:
+	PYTHON=$(PYTHON) scripts/lock.sh
+
 # The documentation site with the API reference from the docstrings (mkdocs.yml), warnings as
 # errors; written to results/site.
 docs: $(STAMP)
@@ -62,4 +80,4 @@ bench: $(STAMP)
 	$(PY) benchmarks/decision_time.py
 
 clean:
-	rm -rf $(VENV) results .pytest_cache .ruff_cache
+	rm -rf $(VENV) .venv-lowest .venv-foreign .venv-lock results .pytest_cache .ruff_cache
