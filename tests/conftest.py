@@ -79,12 +79,72 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
 }
 
 
+# Tests of the paper's reproduction (tasks, experiments, plots and their commands) or that run
+# it: they need `simtune[reproduction]`. The rest is the library's part, which `make
+# test-lowest` runs on the lowest dependency versions the library claims (`-m "not
+# reproduction"`); tests/test_tiers.py checks that every test importing the reproduction is here.
+REPRODUCTION: tuple[str, ...] = (
+    "tests/experiments/",
+    "tests/tasks/",
+    "tests/optimizers/test_shci_within_model.py",
+    "tests/test_cli_common.py",
+    "tests/test_commitment.py",
+)
+#: The LES tests: they need BoTorch's LocalEntropySearch (`simtune[les]`); without it they are
+#: skipped with the reason (the lowest-version environment has an older BoTorch).
+LES_TESTS: tuple[str, ...] = (
+    "tests/optimizers/test_les.py",
+    "tests/optimizers/test_les_paths.py",
+    "tests/acquisition/test_local_entropy.py",
+)
+
+
+def in_reproduction(path: str) -> bool:
+    """Whether the test file at `path` (relative to the repository) belongs to the
+    reproduction's tests."""
+    return any(path == entry or path.startswith(entry) for entry in REPRODUCTION)
+
+
+def _runs_les(item, path: str) -> bool:
+    # LES files, and tests parametrized by the method (ids such as "les", "les-continuous").
+    callspec = getattr(item, "callspec", None)
+    tokens = callspec.id.lower().replace("[", "-").split("-") if callspec is not None else []
+    return path in LES_TESTS or "les" in tokens
+
+
+def pytest_ignore_collect(collection_path, config):
+    # An LES test module imports botorch_community at the top: without it, the module is not
+    # collected (the summary says why) instead of failing to import.
+    path = collection_path.relative_to(config.rootpath).as_posix()
+    if path in LES_TESTS and _les_missing() is not None:
+        return True
+    return None
+
+
+def pytest_terminal_summary(terminalreporter, exitstatus, config) -> None:
+    reason = _les_missing()
+    if reason is not None:
+        files = ", ".join(LES_TESTS)
+        terminalreporter.write_line(f"not collected: {files}; LES tests skipped: {reason}")
+
+
+def _les_missing() -> str | None:
+    from simtune.optimizers.les import missing_library
+
+    return missing_library()
+
+
 def pytest_collection_modifyitems(config, items) -> None:
     import pytest
 
     root = config.rootpath
+    les_missing = _les_missing()
     for item in items:
         path = item.path.relative_to(root).as_posix()
+        if in_reproduction(path):
+            item.add_marker(pytest.mark.reproduction)
+        if les_missing is not None and _runs_les(item, path):
+            item.add_marker(pytest.mark.skip(reason=les_missing))
         if path not in INTEGRATION:
             continue
         names = INTEGRATION[path]

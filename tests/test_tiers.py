@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from conftest import INTEGRATION
+from conftest import INTEGRATION, LES_TESTS, REPRODUCTION, in_reproduction
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -58,3 +58,33 @@ def test_each_command_family_answers_in_a_real_process(family: str) -> None:
     )
     assert out.returncode == 0, out.stderr[-2000:]
     assert FAMILIES[family] in out.stdout, out.stdout[-2000:]
+
+
+def test_every_test_of_the_reproduction_is_marked() -> None:
+    """A test module that imports the reproduction (tasks, experiments, plots, their commands)
+    or its dependencies anywhere in the file is in REPRODUCTION, so that `make test-lowest`
+    (the library alone) deselects it; the entries name real paths."""
+    from test_layers import _in_reproduction
+
+    heavy = ("matplotlib", "numba", "fancy_gym", "mujoco", "gymnasium", "stable_baselines3")
+    for entry in (*REPRODUCTION, *LES_TESTS):
+        assert (ROOT / entry).exists(), f"{entry} in tests/conftest.py does not exist"
+    unmarked = []
+    for path in sorted((ROOT / "tests").rglob("test_*.py")):
+        relative = path.relative_to(ROOT).as_posix()
+        if in_reproduction(relative):
+            continue
+        names = [name for _, name in _imports_of(ast.parse(path.read_text()))]
+        if any(_in_reproduction(n) or n.split(".")[0] in heavy for n in names):
+            unmarked.append(relative)
+    assert not unmarked, f"import the reproduction but are not in REPRODUCTION: {unmarked}"
+
+
+def _imports_of(module: ast.Module) -> list[tuple[int, str]]:
+    found = []
+    for node in ast.walk(module):
+        if isinstance(node, ast.Import):
+            found += [(node.lineno, alias.name) for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and not node.level:
+            found.append((node.lineno, node.module))
+    return found
