@@ -113,9 +113,15 @@ def _runs_les(item, path: str) -> bool:
 
 
 def pytest_ignore_collect(collection_path, config):
+    path = collection_path.relative_to(config.rootpath).as_posix()
+    # With the reproduction deselected (`-m "... not reproduction"`), its test modules are not
+    # even imported: they import numba, matplotlib or MuJoCo, which the library alone lacks.
+    if "not reproduction" in (config.getoption("markexpr") or "") and in_reproduction(
+        path + "/" if collection_path.is_dir() else path
+    ):
+        return True
     # An LES test module imports botorch_community at the top: without it, the module is not
     # collected (the summary says why) instead of failing to import.
-    path = collection_path.relative_to(config.rootpath).as_posix()
     if path in LES_TESTS and _les_missing() is not None:
         return True
     return None

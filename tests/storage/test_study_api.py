@@ -9,6 +9,7 @@ import sys
 
 import numpy as np
 import pytest
+import torch
 from robot_stub import objective
 from study_helpers import (
     assert_same_theta,
@@ -39,7 +40,7 @@ def test_header_records_optimizer_seed_versions_and_time(tmp_path):
     assert header.budget == BUDGET
     assert header.direction == "maximize"
     assert set(header.versions) >= {"simtune", "torch", "botorch", "numpy", "python"}
-    assert header.versions["torch"].startswith("2.13")
+    assert header.versions["torch"] == torch.__version__
     assert header.created_at.endswith("+00:00")
 
 
