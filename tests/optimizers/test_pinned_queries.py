@@ -54,6 +54,17 @@ CASES: dict[str, tuple[str, dict[str, Any]]] = {
             "max_sim_queries_per_step": 2,
         },
     ),
+    "s-hci-gibo-price": (
+        "s-hci-gibo",
+        {
+            **GP,
+            **CHEAP,
+            "sim_lengthscale": LENGTHSCALE,
+            "sim_outputscale": 0.2,
+            "max_sim_queries_per_step": 2,
+            "sim_price": 0.01,
+        },
+    ),
     "ars": ("ars", {"nu": 0.05, "bounds": BOUNDS}),
     "ei-bo": ("ei-bo", {**GP, **CHEAP}),
     "ei-bo-map": ("ei-bo", {**GP, **CHEAP, "hyperparameters": "map"}),

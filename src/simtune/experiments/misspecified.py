@@ -669,6 +669,7 @@ def run_misspecified(job: Mapping[str, Any]) -> dict[str, Any]:
         "n_sim_total": n_sim,
         "stop_reason": stop_reason,
         "queries_per_update": [u.queries for u in updates],
+        "sim_stops_per_update": [getattr(u, "stops", {}) for u in updates],
         "steps": steps,
         "two_point_returns": two_point_returns([u.theta for u in updates]),
         "points_drawn": {"f": len(problem.f), "gap": len(problem.gap)},

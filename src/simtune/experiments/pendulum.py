@@ -274,6 +274,8 @@ def run_trial(job_dict: dict[str, Any]) -> dict[str, Any]:
             {
                 "index": u.index,
                 "queries": u.queries,
+                # Why each simulator's queries ended ("sim-to-real", "cap", "committed").
+                "stops": u.stops,
                 "committed": u.committed,
                 "probability": u.probability,
                 "theta": u.theta.tolist(),

@@ -383,6 +383,7 @@ def run_job(job_dict: dict[str, Any]) -> dict[str, Any]:
         "n_real": result.n_real,
         "n_sim_total": result.n_sim,
         "queries_per_update": [u.queries for u in updates],
+        "sim_stops_per_update": [getattr(u, "stops", {}) for u in updates],
         "steps": step_outcomes(updates, objective.f),
         "two_point_returns": two_point_returns([u.theta for u in updates]),
         "optimizer_seconds": trial.seconds,

@@ -78,6 +78,10 @@ class UpdateRecord:
     step: np.ndarray | None = None
     scale: float = 1.0
     incumbent: bool = False
+    #: Why each simulator's queries of this update ended (S-HCI-GIBO): "sim-to-real" (the
+    #: SimToReal test sent it to the next source), "cap" (`max_sim_queries_per_step`) or
+    #: "committed" (the step committed on its data).
+    stops: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass
@@ -109,6 +113,7 @@ def _record_state(record: UpdateRecord) -> dict[str, Any]:
         "step": None if record.step is None else np.array(record.step, dtype=np.float64),
         "scale": float(record.scale),
         "incumbent": bool(record.incumbent),
+        "stops": [[str(k), str(v)] for k, v in record.stops.items()],
     }
 
 
@@ -124,6 +129,7 @@ def _record_from_state(state: Mapping[str, Any], dim: int) -> UpdateRecord:
         None if step is None else _array(step, (dim,), "update step").copy(),
         float(state["scale"]),
         bool(state["incumbent"]),
+        {str(k): str(v) for k, v in state.get("stops", [])},
     )
 
 
@@ -591,6 +597,7 @@ class GIBO(Optimizer):
         while not state.committed and state.counts[REAL] < self.max_queries_per_step:
             source = plan[state.stage]
             if source != REAL and state.counts[source] >= self._sim_cap():
+                record.stops[self.source_names[source]] = "cap"
                 state.stage, state.previous = state.stage + 1, 0.0
                 continue
             best = self._best_query(source)
@@ -599,6 +606,7 @@ class GIBO(Optimizer):
                 state.previous = best.information
                 if not keep:
                     # Each simulator gets its own SimToReal test, starting afresh.
+                    record.stops[self.source_names[source]] = "sim-to-real"
                     state.stage, state.previous = state.stage + 1, 0.0
                     continue
             state.source = source
@@ -606,6 +614,9 @@ class GIBO(Optimizer):
             yield from self._evaluate(best.x, source, role="query")
             self._after_query(record, state)
         record.committed = state.committed
+        last = plan[state.stage] if state.stage < len(plan) else REAL
+        if state.committed and last != REAL:
+            record.stops[self.source_names[last]] = "committed"
         record.queries = {self.source_names[s]: n for s, n in sorted(state.counts.items())}
         self._gathering = None
 

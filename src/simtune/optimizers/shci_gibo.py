@@ -8,9 +8,20 @@ Per policy update, after the robot evaluates θ*:
     stop as soon as the HCI commitment holds for the *real* gradient (possibly on simulator
     data alone), and step.
 
-SimToReal test on the best simulator candidate x:
-    corrected:  gain(x) = Tr Σ'(D) − Tr Σ'(D ∪ {x}) > β keeps simulating (≤ β switches, as
-                Algorithm 2 writes)
+SimToReal test on the best simulator candidate x (gain(x) = Tr Σ'(D) − Tr Σ'(D ∪ {x}), the
+reduction of the trace of the robot gradient's covariance Σ' that the query would bring):
+    corrected, default:
+                gain(x) > β keeps simulating (≤ β switches, as Algorithm 2 writes)
+    corrected, `sim_price` given (the price rule, docs/deviations.md S1):
+                gain(x) > c · gain(z) keeps simulating, z the best robot candidate at the same
+                data and c = `sim_price`, the price of a simulator rollout in robot rollouts:
+                the query that buys more gradient information per unit price is taken (greedy
+                information per cost). Both gains are traces of the same Σ', so the rule has no
+                scale: it does not change with d, the lengthscales or σ_f², which an absolute
+                threshold does (at d = 52 the default β = 1 rejects every simulator candidate).
+                It is not the default yet: it costs one more acquisition search per simulator
+                query, and at d = 20 its many simulator queries cost 24x the decision time for
+                no measured gain (docs/synthetic-results.md, "The SimToReal price rule").
     reference:  GI(x) − GI(previous candidate) ≥ β/d keeps simulating (the published code: the
                 signed difference of consecutive cumulative values, with GI(previous) = 0 for the
                 first candidate of an update, and of each further simulator)
@@ -35,13 +46,14 @@ from simtune.models.gp import MultiSourceDerivativeGP
 from simtune.models.kernels import DTYPE, SEKernel
 from simtune.models.prior import SIM_NOISE_FLOOR
 from simtune.optimizers.base import OptimizerConfig, check_bounds
-from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, HCIGIBOConfig
+from simtune.optimizers.gibo import GIBO, HCIGIBO, REAL, Candidate, HCIGIBOConfig
 
 #: The simulator-noise floor (× σ_f²) of studies stored before `sim_noise_floor` existed.
 LEGACY_SIM_NOISE_FLOOR = 1e-6
 
 GAP_PLACEMENTS = ("sim", "real")
-#: hyperparameters="simulator": β = BETA_FRACTION · σ_f² Σ_j 1/l_j² (the prior trace of Σ').
+#: hyperparameters="simulator", reference convention: β = BETA_FRACTION · σ_f² Σ_j 1/l_j² (the
+#: prior trace of Σ').
 BETA_FRACTION = 1e-3
 ACQUISITION_BOXES = ("local", "global")
 
@@ -90,6 +102,7 @@ class SHCIGIBOConfig(HCIGIBOConfig):
     sim_noise_floor: float = SIM_NOISE_FLOOR
     simulators: Mapping[str, SimulatorPrior | Mapping[str, Any]] | None = None
     beta: float | None = None
+    sim_price: float | None = None
     max_sim_queries_per_step: int | None = None
     gap_on: str = "sim"
     acquisition_box: str | tuple[Any, Any] = "local"
@@ -121,6 +134,17 @@ class SHCIGIBOConfig(HCIGIBOConfig):
             )
         if self.beta is not None and not self.beta >= 0:
             raise ValueError(f"beta must be non-negative, got {self.beta}")
+        if self.sim_price is not None:
+            if self.beta is not None:
+                raise ValueError(
+                    "give beta (an absolute SimToReal threshold) or sim_price (the price rule), "
+                    "not both"
+                )
+            if not (math.isfinite(self.sim_price) and self.sim_price >= 0):
+                raise ValueError(
+                    f"sim_price must be a finite price >= 0 (in robot rollouts), got "
+                    f"{self.sim_price!r}"
+                )
         super().__post_init__()
         if self.max_sim_queries_per_step is not None and int(self.max_sim_queries_per_step) < 0:
             raise ValueError(
@@ -161,6 +185,9 @@ class SHCIGIBO(HCIGIBO):
         beta: SimToReal threshold β (default 1.0; with hyperparameters="simulator",
             BETA_FRACTION × the prior trace of the real gradient covariance, σ_f² Σ_j 1/l_j²,
             of the fitted prior).
+        sim_price: instead of β, the price rule (corrected convention): the price of one
+            simulator rollout in robot rollouts; a simulator query is made while its gain
+            exceeds sim_price × the gain of the best robot query.
         max_sim_queries_per_step: safety cap on queries per simulator and update (default 10·d).
         gap_on: "sim" (the published model, default) or "real" (the paper's text).
         acquisition_box: "local" (θ* ± δ ∩ bounds, default), "global" (the bounds), or an
@@ -190,6 +217,14 @@ class SHCIGIBO(HCIGIBO):
         self.gap_on = c.gap_on
         self._beta_given = c.beta is not None
         self.beta = 1.0 if c.beta is None else float(c.beta)
+        #: The SimToReal rule: "beta" (default) or "price" (`sim_price` given, corrected).
+        price = c.sim_price is not None and c.convention == "corrected"
+        self.sim_to_real = "price" if price else "beta"
+        self.sim_price = None if c.sim_price is None else float(c.sim_price)
+        #: The best robot candidate the price rule computed at the current data (the robot
+        #: stage that follows a switch takes it instead of searching again; never kept past a
+        #: query, so snapshots need not hold it).
+        self._robot_candidate: tuple[Any, Candidate] | None = None
         self.acquisition_box = c.acquisition_box
         self._max_sim = c.max_sim_queries_per_step
         # An explicit box fixes where queries are made without clipping θ* (the published
@@ -303,7 +338,18 @@ class SHCIGIBO(HCIGIBO):
     def _keeps_querying(self, source: int, best: Candidate, previous: float) -> bool:
         if self.convention == "reference":
             return best.information - previous >= self.beta / self.dim
-        return best.gain > self.beta
+        if self.sim_to_real == "beta":
+            return best.gain > self.beta
+        assert self.sim_price is not None
+        robot = GIBO._best_query(self, REAL)
+        self._robot_candidate = (self.model.train_Y, robot)
+        return best.gain > self.sim_price * robot.gain
+
+    def _best_query(self, source: int) -> Candidate:
+        cached, self._robot_candidate = self._robot_candidate, None
+        if source == REAL and cached is not None and cached[0] is self.model.train_Y:
+            return cached[1]
+        return super()._best_query(source)
 
     def _box(self) -> tuple[torch.Tensor, torch.Tensor]:
         if self._fixed_box is not None:
