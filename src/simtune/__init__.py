@@ -38,7 +38,7 @@ if TYPE_CHECKING:
     from simtune.storage import Study
     from simtune.storage.run import optimize
 
-__version__ = "0.1.0"
+__version__ = "0.2.0.dev0"
 
 __all__ = [
     "GIBO",

@@ -1,10 +1,8 @@
-"""One runner per study: the lease in the store (issue 12), and old store files still open."""
+"""One runner per study: the lease in the store (issue 12)."""
 
 from __future__ import annotations
 
-import json
 import os
-import shutil
 import signal
 import socket
 import sqlite3
@@ -13,11 +11,9 @@ import sys
 import time
 from pathlib import Path
 
-import numpy as np
 import pytest
 from study_helpers import (
     cli_env,
-    drive,
     make_hci,
     simtune_cli,
     stub_command,
@@ -26,12 +22,11 @@ from study_helpers import (
 )
 
 import simtune
-from simtune.storage import SCHEMA_VERSION, Study, StudyBusyError
+from simtune.storage import Study, StudyBusyError
 from simtune.storage import lease as lease_module
 from simtune.storage.export import stored_studies, to_json
 from simtune.storage.lease import STALE_AFTER
 
-V1_STORE = Path(__file__).with_name("data") / "schema_v1.sqlite3"
 RUN = [sys.executable, "-m", "simtune", "study", "run", "t"]
 
 
@@ -179,26 +174,6 @@ def test_optimize_with_storage_takes_the_lease_too(tmp_path):
             [row] = connection.execute("SELECT pid, host FROM leases").fetchall()
             connection.close()
     assert row == (os.getpid(), socket.gethostname())
-
-
-def test_a_store_written_with_schema_version_1_still_loads_and_continues(tmp_path):
-    # Written by the previous simtune (schema 1): 3 told, 1 failed, 1 pending.
-    path = tmp_path / "old.sqlite3"
-    shutil.copyfile(V1_STORE, path)
-    with Study.load(path, "old") as study:
-        assert [t.state for t in study.trials] == ["told", "told", "told", "failed", "pending"]
-        # Not bit-exact: the replay runs on this machine's BLAS, the file was written on another.
-        np.testing.assert_allclose(
-            study.theta, [0.5274675682813444, 0.4466564653148137], rtol=1e-12
-        )
-        drive(study, 2)
-        assert study.n_real == 5
-    connection = sqlite3.connect(path)
-    version = connection.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
-    connection.close()
-    assert version == (str(SCHEMA_VERSION),)
-    status = simtune_cli("study", "status", "old", "--storage", path, "--json")
-    assert json.loads(status.stdout)["budget_left"] == 1
 
 
 @pytest.mark.skipif(not sys.platform.startswith("linux"), reason="zombies are read from /proc")

@@ -16,6 +16,7 @@ from pathlib import Path
 import pytest
 from study_helpers import drive, make_hci, make_shci, simtune_cli, write_config
 
+import simtune
 from simtune.storage import SCHEMA_VERSION, ReplayError, Study
 from simtune.storage.snapshot import checksum, decode, encode
 
@@ -161,11 +162,18 @@ def test_a_snapshot_is_not_used_once_events_before_it_are_retracted(store):
 
 
 def test_a_version_2_store_is_migrated_and_replayed_once(tmp_path):
-    # The fixture was written when the default commitment rule was "exact"; its stored
-    # configuration names that rule (a configuration that leaves the rule to the default
-    # replays with today's default, "marginal", and would diverge: issue 27).
+    # The file format migrates by its schema version. The fixture's study was written by the
+    # pre-release simtune 0.1.0, which this simtune refuses to continue (test_study_versions);
+    # the copy records today's version, so that the file's migration is tested on its own. Its
+    # stored configuration names every setting that changed since (commitment "exact").
     path = tmp_path / "old.sqlite3"
     shutil.copyfile(V2_STORE, path)
+    connection = sqlite3.connect(path)
+    with connection:
+        [(text,)] = connection.execute("SELECT versions FROM studies").fetchall()
+        versions = {**json.loads(text), "simtune": simtune.__version__}
+        connection.execute("UPDATE studies SET versions = ?", (json.dumps(versions),))
+    connection.close()
     with Study.load(path, "old") as study:
         assert "no snapshot yet" in study.snapshot_note
         assert [t.state for t in study.trials][-3:] == ["failed", "told", "pending"]

@@ -15,6 +15,7 @@ from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import QuerySource, Source, SourceLike, call_source, check_value
 from simtune.storage.errors import ConfigMismatchError
 from simtune.storage.records import StudyHeader, dumps
+from simtune.storage.versions import readable_config
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:/+@=-]{0,199}")
 
@@ -93,7 +94,9 @@ def check_fresh(optimizer: Optimizer) -> None:
 
 
 def check_matches(header: StudyHeader, optimizer: Optimizer, path: Path) -> None:
-    """Refuse to resume a study with an optimizer of another method or configuration."""
+    """Refuse to resume a study with an optimizer of another method or configuration, or one
+    written by a simtune this one does not continue (:mod:`simtune.storage.versions`)."""
+    readable_config(header)
     cls = type(optimizer)
     if cls.method != header.method:
         raise ConfigMismatchError(

@@ -23,6 +23,7 @@ from simtune.errors import ReplayError, SimtuneError
 from simtune.optimizers.base import Optimizer, Query
 from simtune.storage.errors import CorruptStoreError
 from simtune.storage.records import EVENT_KINDS, Event, StudyHeader
+from simtune.storage.versions import readable_config
 
 logger = logging.getLogger(__name__)
 
@@ -44,9 +45,16 @@ def installed_versions() -> dict[str, str]:
 
 
 def rebuild_optimizer(header: StudyHeader) -> Optimizer:
-    """A fresh optimizer from the stored method, configuration and seed."""
+    """A fresh optimizer from the stored method, configuration and seed.
+
+    Raises:
+        ReplayError: the study was written by a simtune this one does not continue
+            (:mod:`simtune.storage.versions`), or its method or configuration is not one this
+            simtune builds.
+    """
     from simtune.optimizers import METHODS  # the registry imports torch: only here
 
+    config = readable_config(header)
     cls = METHODS.get(header.method)
     if cls is None:
         raise ReplayError(
@@ -54,7 +62,7 @@ def rebuild_optimizer(header: StudyHeader) -> Optimizer:
             f"provide ({sorted(METHODS)}). {versions_note(header)}"
         )
     try:
-        return cls.from_config(header.config)
+        return cls.from_config(config)
     except (TypeError, ValueError) as error:
         raise ReplayError(
             f"cannot rebuild the optimizer of study {header.name!r} from its stored "
