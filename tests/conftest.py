@@ -40,7 +40,7 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
     ),
     "tests/optimizers/test_simulator_prior.py": (
         "test_a_run_repeats_exactly_and_estimates_the_robot_noise_from_pairs",
-        "test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs",
+        "test_the_simulator_noise_floor_is_a_setting",
         "test_a_few_pairs_cannot_collapse_the_robot_noise",
         "test_an_offset_or_white_noise_leaves_the_lengthscales_and_delta_alone",
         "test_s_hci_gibo_narrows_on_a_robot_rougher_than_its_simulator",

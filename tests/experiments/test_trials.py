@@ -65,27 +65,27 @@ def test_record_from_guesses_checks_lengths() -> None:
 
 
 def test_keywords_go_through_the_methods_config_with_the_tasks_bounds_and_direction() -> None:
-    from simtune.experiments.trials import execute_trial, method_settings
+    from simtune.experiments.trials import execute_trial, task_config
     from simtune.optimizers import ARS, GIBO
 
-    settings = method_settings(Quadratic(), "gibo", CONFIG)
-    assert type(settings) is GIBO.Config
-    assert settings.bounds == Quadratic.bounds and settings.direction == "maximize"
-    assert settings.lengthscale == 0.3
-    unbounded = method_settings(Quadratic(), "gibo", {**CONFIG, "bounds": None})
+    config = task_config(Quadratic(), "gibo", CONFIG)
+    assert type(config) is GIBO.Config
+    assert config.bounds == Quadratic.bounds and config.direction == "maximize"
+    assert config.lengthscale == 0.3
+    unbounded = task_config(Quadratic(), "gibo", {**CONFIG, "bounds": None})
     assert unbounded.bounds is None  # the keywords override the task's
-    ars = method_settings(Quadratic(), "ars", {"nu": 0.1})
+    ars = task_config(Quadratic(), "ars", {"nu": 0.1})
     assert ars.arguments() == {
         **ARS.Config(nu=0.1).arguments(),
         "bounds": Quadratic.bounds,
         "direction": "maximize",
     }
     with pytest.raises(ValueError, match="eta must be a positive"):
-        method_settings(Quadratic(), "gibo", {**CONFIG, "eta": -1.0})
+        task_config(Quadratic(), "gibo", {**CONFIG, "eta": -1.0})
     with pytest.raises(ValueError, match="unknown method 'bo'"):
-        method_settings(Quadratic(), "bo", CONFIG)
+        task_config(Quadratic(), "bo", CONFIG)
     from_keywords = execute_trial(Quadratic(), "gibo", CONFIG, budget=5).optimizer
-    from_config = execute_trial(Quadratic(), "gibo", settings, budget=5).optimizer
+    from_config = execute_trial(Quadratic(), "gibo", config, budget=5).optimizer
     assert from_config.config() == from_keywords.config()
     assert [q.theta.tolist() for q, _ in from_config.history] == [
         q.theta.tolist() for q, _ in from_keywords.history

@@ -1,4 +1,5 @@
-"""The per-method configurations (GIBOConfig and its subclasses, the baselines' configs).
+"""The per-method configurations (GIBOConfig and its subclasses, the baselines' configs), the
+registry and the one builder by name (`make_optimizer`).
 
 Oracles: the constructors' signatures (the fields are their keyword arguments, with the same
 defaults), the constructors themselves (same validation messages, same `config()`, same
@@ -7,13 +8,16 @@ queries), and dataclass semantics (frozen).
 
 from __future__ import annotations
 
+import ast
 import dataclasses
 import inspect
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
 
+import simtune.optimizers
 from simtune.optimizers import (
     ARS,
     CRBO,
@@ -21,12 +25,15 @@ from simtune.optimizers import (
     GIBO,
     HCIGIBO,
     LES,
+    METHOD_NAMES,
     METHODS,
     MPD,
+    REGISTRY,
     SHCIGIBO,
     LAMinUCB,
     MinUCB,
     TuRBO,
+    make_optimizer,
 )
 from simtune.optimizers.gibo import GIBOConfig, HCIGIBOConfig
 from simtune.optimizers.minucb import MinUCBConfig
@@ -70,6 +77,35 @@ def test_every_registered_method_has_a_config_class() -> None:
     assert len({cls.Config for cls in METHODS.values()}) == len(METHODS)
 
 
+def test_the_registry_table_is_the_one_source_of_the_names() -> None:
+    assert list(METHODS) == list(METHOD_NAMES) == list(REGISTRY)
+    for name, (module, class_name) in REGISTRY.items():
+        cls = METHODS[name]
+        assert cls.method == name and cls.__name__ == class_name
+        assert cls.__module__ == f"simtune.optimizers.{module}"
+        # The configuration is `<class>Config` of the same module, exported by that name.
+        assert cls.Config is getattr(simtune.optimizers, f"{class_name}Config")
+        assert getattr(simtune.optimizers, class_name) is cls
+    for name in simtune.optimizers.__all__:
+        assert getattr(simtune.optimizers, name) is not None
+    # The imports that type checkers read name exactly the lazily imported names.
+    source = Path(simtune.optimizers.__file__).read_text(encoding="utf-8")
+    checked = next(
+        node
+        for node in ast.parse(source).body
+        if isinstance(node, ast.If) and getattr(node.test, "id", "") == "TYPE_CHECKING"
+    )
+    imported = {
+        a.name for node in checked.body if isinstance(node, ast.ImportFrom) for a in node.names
+    }
+    assert imported == set(simtune.optimizers._LAZY)
+
+
+def test_make_optimizer_refuses_an_unknown_method_listing_the_registered_ones() -> None:
+    with pytest.raises(ValueError, match=r"unknown method 'bo'; choose from \['gibo', 'hci-gibo'"):
+        make_optimizer("bo", x0=[0.5], lengthscale=0.3)
+
+
 @pytest.mark.parametrize("cls", list(METHODS.values()), ids=list(METHODS))
 def test_the_fields_are_the_constructor_keywords_with_their_defaults(cls: type) -> None:
     parameters = inspect.signature(cls).parameters
@@ -90,29 +126,18 @@ def test_the_configurations_inherit_along_the_family() -> None:
     assert LAMinUCB.Config is not MinUCB.Config and issubclass(LAMinUCB.Config, MinUCBConfig)
 
 
-@pytest.mark.parametrize("cls", FAMILY)
-def test_an_optimizer_built_from_its_config_is_the_constructed_one(cls: type) -> None:
-    x0 = [0.5, 0.4]
-    constructed = cls(x0, **SETTINGS[cls])
-    config = cls.Config(**SETTINGS[cls])
-    built = cls.build(x0, config)
-    assert constructed.settings == config and built.settings is config
-    assert list(constructed.config()) == ["x0", *config.names()]
-    assert built.config() == constructed.config()
-    assert queries(built) == queries(constructed)
-
-
-@pytest.mark.parametrize("cls", list(BASELINES))
-def test_a_baseline_built_from_its_config_is_the_constructed_one(cls: type) -> None:
-    x0 = [0.5, 0.4]
-    constructed = cls(x0, **BASELINES[cls])
-    config = cls.Config(**BASELINES[cls])
-    built = cls.build(x0, config)
-    assert constructed.settings == config == built.settings
+@pytest.mark.parametrize("cls", [*FAMILY, *BASELINES], ids=lambda cls: cls.method)
+def test_make_optimizer_by_name_and_from_config_is_the_constructed_one(cls: type) -> None:
+    x0, settings = [0.5, 0.4], {**SETTINGS, **BASELINES}[cls]
+    n = 8 if cls in FAMILY else 3
+    constructed = cls(x0, **settings)
+    named = make_optimizer(cls.method, x0=x0, **settings)
+    rebuilt = make_optimizer(cls.method, **constructed.config())
+    assert type(named) is cls and type(rebuilt) is cls
     # The stored configuration keeps the constructor's order (x0 first, as the signature).
-    assert list(constructed.config()) == ["x0", *config.names()]
-    assert built.config() == constructed.config()
-    assert queries(built, 3) == queries(constructed, 3)
+    assert list(constructed.config()) == ["x0", *cls.Config.names()]
+    assert named.config() == constructed.config() == rebuilt.config()
+    assert queries(named, n) == queries(constructed, n) == queries(rebuilt, n)
 
 
 def test_the_stored_configuration_keeps_the_given_values() -> None:
@@ -131,7 +156,6 @@ def test_the_stored_configuration_keeps_the_given_values() -> None:
         "cost": 1.0,
     }
     assert optimizer.simulator_names == ("fast", "slow")
-    assert list(optimizer.settings.priors) == ["fast", "slow"]
 
 
 @pytest.mark.parametrize(
@@ -241,15 +265,8 @@ def test_the_defaults_that_depend_on_the_convention_are_resolved_by_the_config()
     assert (corrected.resolved_uncommitted, reference.resolved_uncommitted) == ("best", "step")
     assert (corrected.incumbent_evaluated, reference.incumbent_evaluated) == (False, True)
     assert GIBOConfig(lengthscale=0.3).incumbent_evaluated is True
-    optimizer = HCIGIBO.build([0.5], corrected)
+    optimizer = HCIGIBO([0.5], lengthscale=0.3)
     assert (optimizer.step_halvings, optimizer.evaluate_incumbent) == (3, False)
-
-
-def test_build_refuses_the_config_of_another_method() -> None:
-    with pytest.raises(TypeError, match="GIBO is built from a GIBOConfig, got HCIGIBOConfig"):
-        GIBO.build([0.5], HCIGIBOConfig(lengthscale=0.3))
-    with pytest.raises(TypeError, match="LAMinUCB is built from a LAMinUCBConfig"):
-        LAMinUCB.build([0.5], MinUCBConfig(lengthscale=0.3))
 
 
 def test_the_simulator_hooks_read_the_config_during_gibos_setup() -> None:
@@ -268,12 +285,22 @@ def test_the_simulator_hooks_read_the_config_during_gibos_setup() -> None:
     assert optimizer.model.n_sources == 2 and optimizer.source_names == ["real", "sim"]
 
 
-@pytest.mark.parametrize("cls", list(METHODS.values()), ids=list(METHODS))
-def test_a_misspelled_keyword_is_refused_naming_the_method(cls: type) -> None:
-    with pytest.raises(
-        TypeError, match=rf"{cls.__name__}\(\) got unexpected keyword .*'lenghtscale'"
+@pytest.mark.parametrize("method", METHOD_NAMES)
+def test_a_misspelled_keyword_is_refused_naming_the_method_and_the_accepted_keys(
+    method: str,
+) -> None:
+    cls = METHODS[method]
+    accepted = ["x0", *cls.Config.names()]
+    for build in (
+        lambda: cls([0.5, 0.4], lenghtscale=0.3),
+        lambda: make_optimizer(method, x0=[0.5, 0.4], lenghtscale=0.3),
     ):
-        cls([0.5, 0.4], lenghtscale=0.3)
+        with pytest.raises(TypeError) as raised:
+            build()
+        message = str(raised.value)
+        assert message.startswith(f"{cls.__name__}() got unexpected keyword arguments")
+        assert "'lenghtscale'" in message and f"method {method!r} takes" in message
+        assert str(accepted[1:]) in message
 
 
 def test_a_missing_required_keyword_is_refused_naming_it() -> None:
@@ -299,7 +326,7 @@ def test_a_subclass_with_its_own_constructor_is_inspected_as_written() -> None:
             super().__init__(x0, lengthscale=width)
 
     assert list(inspect.signature(Fixed).parameters) == ["x0", "width"]
-    assert Fixed([0.5, 0.4], width=0.3).settings.lengthscale == 0.3
+    assert Fixed([0.5, 0.4], width=0.3).config()["lengthscale"] == 0.3
 
     class Quieter(HCIGIBO):  # no constructor, no Config: the parent's keywords
         pass

@@ -2,7 +2,8 @@
 
 Each method runs on a smooth 2-d function in [0, 1]² with a tiny budget and cheap settings.
 Oracles: the contract itself (idempotent asks, rejected tells change nothing, exact budgets),
-a second run with the same seed, a rebuild from the JSON round trip of `config()`, and the
+a second run with the same seed, a rebuild by name from the JSON round trip of `config()`
+(`make_optimizer(method, **config)`, what a study does), and the
 identity "minimizing −f asks exactly the queries of maximizing f".
 """
 
@@ -17,7 +18,7 @@ import numpy as np
 import pytest
 
 import simtune
-from simtune.optimizers import METHODS, Optimizer
+from simtune.optimizers import METHODS, Optimizer, make_optimizer
 
 DIM = 2
 BUDGET = 4
@@ -83,7 +84,7 @@ def simulator(theta: np.ndarray) -> float:
 
 
 def make(method: str, **overrides: Any) -> Optimizer:
-    return METHODS[method](X0, **{**SETTINGS[method], "seed": 3, **overrides})
+    return make_optimizer(method, x0=X0, **{**SETTINGS[method], "seed": 3, **overrides})
 
 
 def run(optimizer: Optimizer, sign: float = 1.0, budget: int = BUDGET) -> simtune.Result:
@@ -160,7 +161,7 @@ def test_same_seed_and_rebuilt_config_reproduce_the_run(method: str) -> None:
     run(original)
     twin = make(method)
     run(twin)
-    rebuilt = type(original).from_config(config)
+    rebuilt = make_optimizer(method, **config)
     assert rebuilt.config() == config
     run(rebuilt)
     assert signature(twin) == signature(original)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy.stats import norm
 
-from simtune.optimizers import EIBO
+from simtune.optimizers import EIBO, make_optimizer
 
 BOUNDS = ([0.0], [1.0])
 
@@ -83,15 +83,13 @@ def test_closed_form_and_botorch_posteriors_ask_the_same_points() -> None:
         slow.tell(b, value, theta=a.theta)
 
 
-def test_stored_configurations_without_the_posterior_replay_with_botorch() -> None:
+def test_the_posterior_and_gradient_defaults_and_refused_values() -> None:
     optimizer = EIBO([0.5], bounds=BOUNDS, lengthscale=0.2)
     config = optimizer.config()
     keys = ("posterior", "gradient", "num_restarts", "raw_samples")
     assert tuple(config[k] for k in keys) == ("closed-form", "closed-form", 10, 512)
-    without_gradient = {k: v for k, v in config.items() if k != "gradient"}
-    assert EIBO.from_config(without_gradient).settings.gradient == "autograd"
-    del config["posterior"]
-    assert EIBO.from_config(config).posterior == "botorch"
+    botorch = EIBO([0.5], bounds=BOUNDS, lengthscale=0.2, posterior="botorch").config()
+    assert make_optimizer("ei-bo", **botorch).posterior == "botorch"
     with pytest.raises(ValueError, match="posterior must be one of"):
         EIBO([0.5], bounds=BOUNDS, lengthscale=0.2, posterior="gpytorch")
     with pytest.raises(ValueError, match="gradient must be one of"):

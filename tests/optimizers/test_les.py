@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import torch
 
-from simtune.optimizers import LES
+from simtune.optimizers import LES, make_optimizer
 
 BOUNDS = ([0.0, 0.0], [1.0, 1.0])
 CHEAP = {"num_path_samples": 8, "num_descent_steps": 16, "raw_samples": 16, "num_restarts": 2}
@@ -96,14 +96,13 @@ def test_the_query_is_the_support_point_with_the_largest_library_acquisition() -
         )
 
 
-def test_continuous_query_and_stored_configurations_without_the_rule() -> None:
+def test_the_continuous_query_rule_is_rebuilt_from_its_config() -> None:
     continuous = LES(
         np.full(2, 0.5), bounds=BOUNDS, lengthscale=0.2, query="continuous", seed=6, **CHEAP
     )
     config = continuous.config()
     assert config["query"] == "continuous"
-    del config["query"]  # what a study stored before the argument existed holds
-    rebuilt = LES.from_config(config)
+    rebuilt = make_optimizer("les", **config)
     assert rebuilt.query == "continuous"
     for _ in range(3):
         a, b = continuous.ask(), rebuilt.ask()
@@ -112,7 +111,7 @@ def test_continuous_query_and_stored_configurations_without_the_rule() -> None:
         rebuilt.tell(b, bump(b.theta))
     default = LES(np.full(2, 0.5), bounds=BOUNDS, lengthscale=0.2)
     assert default.query == "support"
-    assert LES.from_config(default.config()).query == "support"
+    assert make_optimizer("les", **default.config()).query == "support"
 
 
 def test_refuses_an_unknown_query_rule() -> None:

@@ -10,7 +10,7 @@ import torch
 from simtune import optimize
 from simtune.acquisition.confidence import LookAheadBound, lower_bound
 from simtune.acquisition.descent import ExpectedAscent, most_probable_ascent
-from simtune.optimizers import MPD, LAMinUCB, MinUCB
+from simtune.optimizers import MPD, LAMinUCB, MinUCB, make_optimizer
 
 BOUNDS = ([0.0], [1.0])
 
@@ -210,9 +210,9 @@ def test_closed_form_and_autograd_gradients_ask_nearly_the_same_points(cls) -> N
 
 
 @pytest.mark.parametrize("cls", [MinUCB, LAMinUCB])
-def test_stored_configurations_without_the_gradient_replay_with_autograd(cls) -> None:
+def test_the_gradient_rule_is_rebuilt_from_the_config(cls) -> None:
     config = cls([0.5], lengthscale=0.2).config()
     assert config["gradient"] == "closed-form"
-    assert cls.from_config(config).gradient == "closed-form"
-    del config["gradient"]  # what a study stored before the argument existed holds
-    assert cls.from_config(config).gradient == "autograd"
+    assert make_optimizer(cls.method, **config).gradient == "closed-form"
+    config["gradient"] = "autograd"
+    assert make_optimizer(cls.method, **config).gradient == "autograd"

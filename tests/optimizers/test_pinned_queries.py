@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 import pytest
 
-from simtune.optimizers import METHODS
+from simtune.optimizers import METHODS, make_optimizer
 
 PINNED = Path(__file__).with_name("data") / "pinned_queries.json"
 DIM = 3
@@ -137,7 +137,7 @@ def simulator(theta: np.ndarray) -> float:
 def record(name: str) -> dict[str, Any]:
     """The first `ASKS` queries (told the objective or simulator) and the recommendation."""
     method, settings = CASES[name]
-    optimizer = METHODS[method](X0, seed=5, **settings)
+    optimizer = make_optimizer(method, x0=X0, seed=5, **settings)
     queries = []
     for _ in range(ASKS):
         query = optimizer.ask()

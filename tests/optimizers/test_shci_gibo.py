@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 import simtune
-from simtune import HCIGIBO, SHCIGIBO, SimulatorPrior, optimize
+from simtune import HCIGIBO, SHCIGIBO, SimulatorPrior, make_optimizer, optimize
 
 REAL, SIM = 0, 1
 
@@ -440,7 +440,7 @@ def test_an_explicit_acquisition_box_keeps_queries_inside_but_does_not_clip_thet
     queries = [e.theta for e in result.history if e.role == "query"]
     assert queries and all(np.all((q >= 0) & (q <= 1)) for q in queries)
     assert np.any(result.theta > 1.0)
-    rebuilt = SHCIGIBO.from_config(json.loads(json.dumps(optimizer.config())))
+    rebuilt = make_optimizer("s-hci-gibo", **json.loads(json.dumps(optimizer.config())))
     assert simtune.optimize(rebuilt, f, sim=f, budget=30).theta.tolist() == result.theta.tolist()
 
 

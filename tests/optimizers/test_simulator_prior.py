@@ -12,7 +12,7 @@ import pytest
 
 import simtune
 from simtune.models.prior import PriorWarning, fit_prior, space_filling_design
-from simtune.optimizers import GIBO, HCIGIBO, SHCIGIBO
+from simtune.optimizers import GIBO, HCIGIBO, SHCIGIBO, make_optimizer
 
 D = 3
 BOUNDS = (np.zeros(D), np.ones(D))
@@ -157,7 +157,7 @@ def test_s_hci_gibo_defaults_the_gap_and_beta_from_the_fitted_prior() -> None:
     assert optimizer.beta == pytest.approx(1e-3 * trace)
 
 
-def test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs() -> None:
+def test_the_simulator_noise_floor_is_a_setting() -> None:
     def fitted(**keywords):
         optimizer = SHCIGIBO(
             X0, bounds=BOUNDS, hyperparameters="simulator", prior_design=15, **keywords
@@ -165,25 +165,22 @@ def test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs() ->
         simtune.optimize(optimizer, make_real(0.0), sim=sim, budget=1)
         return optimizer
 
-    legacy = fitted(sim_noise_floor=1e-6)
-    prior = legacy.prior
+    earlier = fitted(sim_noise_floor=1e-6)
+    prior = earlier.prior
     # The earlier rule: the fitted simulator noise, floored at 1e-6 · σ_f² only.
-    assert legacy.simulators["sim"].noise == pytest.approx(prior.sim_noise)
+    assert earlier.simulators["sim"].noise == pytest.approx(prior.sim_noise)
     assert prior.sim_model_noise(0.0) == prior.sim_noise
     assert prior.sim_model_noise(0.5) == pytest.approx(0.5 * prior.outputscale)
     # A stated simulator noise wins over the floor.
     assert fitted(sim_noise=0.3).simulators["sim"].noise == pytest.approx(0.3)
-    # A configuration stored before the key existed is rebuilt with the earlier floor ...
+    # The default floor is the robot's, and the floor is part of the stored configuration.
     config = fitted().config()
     assert config["sim_noise_floor"] == pytest.approx(1e-3)
-    del config["sim_noise_floor"]
-    assert SHCIGIBO.from_config(config).settings.sim_noise_floor == pytest.approx(1e-6)
-    # ... and then runs exactly as the legacy optimizer.
-    rebuilt = SHCIGIBO.from_config(config)
+    rebuilt = make_optimizer("s-hci-gibo", **earlier.config())
     simtune.optimize(rebuilt, make_real(0.0), sim=sim, budget=1)
     assert float(rebuilt.model.noise[1]) == pytest.approx(prior.sim_noise)
     assert [q.theta.tolist() for q, _ in rebuilt.history] == [
-        q.theta.tolist() for q, _ in legacy.history
+        q.theta.tolist() for q, _ in earlier.history
     ]
     for bad in (-1e-3, float("nan"), float("inf")):
         with pytest.raises(ValueError, match="sim_noise_floor must be a finite fraction"):

@@ -267,17 +267,16 @@ def test_invalid_study_configuration_is_explained(tmp_path, text, message):
         load_study_config(path).build()
 
 
-def test_the_optimizer_table_is_read_into_the_methods_config(tmp_path):
+def test_the_file_is_read_into_the_methods_config(tmp_path):
     path = write_config(tmp_path, 4, "s-hci-gibo")
     config = load_study_config(path)
-    assert type(config.settings) is simtune.SHCIGIBO.Config
-    assert config.settings.seed == SEED and config.settings.bounds == [BOUNDS[0], BOUNDS[1]]
+    assert config.config["seed"] == SEED and config.config["bounds"] == [BOUNDS[0], BOUNDS[1]]
     built = config.build()
-    assert built.settings == config.settings
-    assert built.config() == simtune.SHCIGIBO(**config.options).config()
+    assert type(built) is simtune.SHCIGIBO
+    assert built.config() == simtune.SHCIGIBO(**config.config).config()
     ars = tmp_path / "ars.toml"
     ars.write_text("[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nnu=0.1\n")
-    assert load_study_config(ars).settings == simtune.METHODS["ars"].Config(nu=0.1, seed=0)
+    assert load_study_config(ars).config == {"nu": 0.1, "x0": [0.5], "seed": 0}
     assert load_study_config(ars).build().config()["nu"] == 0.1
 
 

@@ -559,7 +559,7 @@ def jobs_with_paths(jobs: Iterable[Mapping[str, Any]], out: Path) -> list[tuple[
 # ---------------------------------------------------------------------------------- runner
 def misspecified_config(job: Mapping[str, Any], problem: MisspecifiedProblem) -> Any:
     """The optimizer configuration (`METHODS[method].Config`) of a normalized job."""
-    from simtune.optimizers import METHODS as REGISTRY
+    from simtune.optimizers import METHODS as OPTIMIZERS
 
     d = problem.dim
     keywords: dict[str, Any] = {
@@ -593,7 +593,7 @@ def misspecified_config(job: Mapping[str, Any], problem: MisspecifiedProblem) ->
     for key in ("mean", "mean_sd"):
         if job.get(key) is not None:
             keywords[key] = job[key]
-    return REGISTRY[job["method"]].Config(**keywords)
+    return OPTIMIZERS[job["method"]].Config(**keywords)
 
 
 def run_misspecified(job: Mapping[str, Any]) -> dict[str, Any]:
@@ -604,7 +604,7 @@ def run_misspecified(job: Mapping[str, Any]) -> dict[str, Any]:
     `problem.sim`, until `budget` robot evaluations.
     """
     from simtune.experiments.synthetic import step_outcomes, two_point_returns
-    from simtune.optimizers import METHODS as REGISTRY
+    from simtune.optimizers import make_optimizer
     from simtune.storage.replay import installed_versions
 
     start = time.perf_counter()
@@ -613,7 +613,7 @@ def run_misspecified(job: Mapping[str, Any]) -> dict[str, Any]:
         job["dim"], job["index"], job["noise_sd"], job["gap_variance"], run=job["seed"]
     )
     config = misspecified_config(job, problem)
-    optimizer = REGISTRY[job["method"]].build(problem.x0, config)
+    optimizer = make_optimizer(job["method"], x0=problem.x0, **config.arguments())
     unknown = [s for s in optimizer.sources if s not in ("real", "sim")]
     if unknown:
         raise ValueError(f"{job['method']} asks for sources {unknown}; this problem has real, sim")

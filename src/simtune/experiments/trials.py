@@ -2,7 +2,7 @@
 
 A task is anything with the :class:`simtune.tasks.protocol.Task` shape (start point, bounds, the
 real source and the simulator as seeded callables, and a score for plots). :func:`execute_trial`
-builds the method from the `METHODS` registry, runs it through
+builds the method by name (`simtune.optimizers.make_optimizer`), runs it through
 `simtune.optimize(..., storage=, study=)` (so an interrupted trial resumes from its study) and
 returns the finished :class:`Trial`; :func:`run_trial` turns that into the generic record, the
 score of the method's guess θ* before the first and after every real evaluation:
@@ -29,9 +29,9 @@ __all__ = [
     "Trial",
     "TrialRecord",
     "execute_trial",
-    "method_settings",
     "record_from_guesses",
     "run_trial",
+    "task_config",
 ]
 
 
@@ -114,16 +114,18 @@ class Trial:
         return [float(self.optimizer.history[i][1]) for i in self.real_indices]
 
 
-def method_settings(task: Task, method: str, keywords: Mapping[str, Any]) -> OptimizerConfig:
-    """The configuration of `method` on `task` (`METHODS[method].Config`, validated now): the
+def task_config(task: Task, method: str, keywords: Mapping[str, Any]) -> OptimizerConfig:
+    """The configuration of `method` on `task` (the method's `Config`, validated now): the
     task's bounds and direction, then `keywords` (which may override them, e.g. `bounds=None`
     for an unbounded method)."""
-    from simtune.optimizers import METHODS
+    from simtune.optimizers import METHOD_NAMES, METHODS
 
-    if method not in METHODS:
-        raise ValueError(f"unknown method {method!r}; choose from {sorted(METHODS)}")
-    config: Any = METHODS[method].Config
-    return config(**{"bounds": task.bounds, "direction": task.direction, **keywords})
+    if method not in METHOD_NAMES:
+        raise ValueError(f"unknown method {method!r}; choose from {list(METHOD_NAMES)}")
+    cls = METHODS[method]
+    assert cls.Config is not None  # every registered method has one (tests/optimizers)
+    config = {"bounds": task.bounds, "direction": task.direction, **keywords}
+    return cls.Config.of_keywords(cls.__name__, config, method)
 
 
 def execute_trial(
@@ -137,13 +139,13 @@ def execute_trial(
     """Run `method` on `task` for `budget` real evaluations; resumable with `storage`/`study`.
 
     The optimizer starts at the task's `x0` and is built from `config`: the method's
-    configuration (`METHODS[method].Config`, complete), or keywords, which go through
-    :func:`method_settings` (the task's `bounds` and `direction`, then the keywords); its
-    simulator "sim" is `task.sim`, passed only if the method queries it.
+    configuration (its `Config`, complete), or keywords, which go through :func:`task_config`
+    (the task's `bounds` and `direction`, then the keywords); its simulator "sim" is
+    `task.sim`, passed only if the method queries it.
 
     Args:
         task: the task (see :class:`simtune.tasks.protocol.Task`).
-        method: a `simtune.METHODS` name.
+        method: a registered method name (`simtune.optimizers.METHOD_NAMES`).
         config: the method's configuration, or constructor keywords of the method.
         budget: real evaluations.
         options: the other keywords of `simtune.optimize`: `storage` and `study` (SQLite file
@@ -151,12 +153,11 @@ def execute_trial(
             the whole trial) and `callback`.
     """
     import simtune
-    from simtune.optimizers import METHODS
+    from simtune.optimizers import make_optimizer
 
-    settings = (
-        config if isinstance(config, OptimizerConfig) else method_settings(task, method, config)
-    )
-    optimizer = METHODS[method].build(task.x0, settings)
+    if not isinstance(config, OptimizerConfig):
+        config = task_config(task, method, config)
+    optimizer = make_optimizer(method, x0=task.x0, **config.arguments())
     uses_sim = "sim" in optimizer.sources
     start = time.perf_counter()
     result = simtune.optimize(

@@ -81,7 +81,7 @@ class ARS(Optimizer):
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         #: The validated configuration (what `config()` stores, with `x0`).
-        self.settings = c = cast(ARSConfig, config)
+        c = cast(ARSConfig, config)
         self._setup(x0, c)
         nu, step_size, num_directions = c.nu, c.step_size, c.num_directions
         top_directions, scale_by_std = c.top_directions, c.scale_by_std

@@ -198,19 +198,25 @@ class OptimizerConfig:
         return inspect.Signature(parameters, return_annotation=None)
 
     @classmethod
-    def of_keywords(cls, method: str, keywords: Mapping[str, Any]) -> Self:
+    def of_keywords(cls, caller: str, keywords: Mapping[str, Any], method: str = "") -> Self:
         """The configuration of constructor `keywords`, refused as Python refuses a bad call.
 
+        Args:
+            caller: the constructor called (a class name), named in messages.
+            keywords: the keyword arguments (x0 excluded).
+            method: its registry name, also named in messages ("": none).
+
         Raises:
-            TypeError: For a keyword that is not a field, or a missing required one (naming
-                `method`, the constructor called).
+            TypeError: For a keyword that is not a field, or a missing required one; the
+                message names the keyword, the method and the keywords it takes.
         """
         names = cls.names()
         unknown = [name for name in keywords if name not in names]
+        taker = f"method {method!r}" if method else "it"
         if unknown:
             raise TypeError(
-                f"{method}() got unexpected keyword arguments {unknown}; it takes x0 and "
-                f"{list(names)}"
+                f"{caller}() got unexpected keyword arguments {unknown}; {taker} takes x0 "
+                f"and {list(names)}"
             )
         required = [
             f.name
@@ -219,33 +225,21 @@ class OptimizerConfig:
         ]
         missing = [name for name in required if name not in keywords]
         if missing:
-            raise TypeError(f"{method}() missing required keyword arguments {missing}")
+            raise TypeError(f"{caller}() missing required keyword arguments {missing}")
         return cls(**keywords)
-
-
-def check_config_class(cls: type, config: Any) -> None:
-    """Refuse to build `cls` from anything but its own configuration class."""
-    expected = getattr(cls, "Config", None)
-    if expected is None or type(config) is not expected:
-        wanted = (
-            "keywords (it has no configuration class)"
-            if expected is None
-            else (f"a {expected.__name__}")
-        )
-        raise TypeError(f"{cls.__name__} is built from {wanted}, got {type(config).__name__}")
 
 
 class Optimizer(ABC):
     """Base class: validation, ids, the pending query, and the routine driver.
 
     A method declares its keyword arguments once, as the fields of its configuration class
-    (`Config`, a frozen :class:`OptimizerConfig`); the constructor `cls(x0, **keywords)` makes
-    the configuration from them and `cls.build(x0, config)` takes one already made. Both call
-    `_start(x0, config)`, which a method implements: it calls `_setup(...)` (this class's state)
-    with `config` holding every constructor argument (what a study stores and replays), then
-    sets up its own state. `inspect.signature(cls)` (and so `help(cls)`) shows the keywords
-    with their defaults, generated from `Config`. A method also implements `_routine()` and the
-    `theta` property.
+    (`Config`, a frozen :class:`OptimizerConfig`); the constructor `cls(x0, **config)` makes
+    the configuration from them (refusing a keyword it does not take) and calls
+    `_start(x0, config)`, which a method implements: it calls `_setup(...)` (this class's
+    state, which keeps `config`: what a study stores and replays), then sets up its own state.
+    `inspect.signature(cls)` (and so `help(cls)`) shows the keywords with their defaults,
+    generated from `Config`. A method also implements `_routine()` and the `theta` property.
+    By registry name, :func:`simtune.optimizers.make_optimizer` calls the constructor.
     """
 
     method: ClassVar[str] = ""
@@ -258,6 +252,8 @@ class Optimizer(ABC):
     simulator_names: tuple[str, ...] = ()
     #: What `inspect.signature(cls)` shows (set by `__init_subclass__`; declared for typing).
     __signature__: ClassVar[inspect.Signature | None]
+    #: The validated configuration (a `type(self).Config`; a method declares it narrower).
+    _config: OptimizerConfig
 
     def __init_subclass__(cls, **kwargs: Any) -> None:
         super().__init_subclass__(**kwargs)
@@ -266,26 +262,26 @@ class Optimizer(ABC):
         own_init = "__init__" in cls.__dict__
         cls.__signature__ = None if own_init or cls.Config is None else cls.Config.signature()
 
-    def __init__(self, x0: Any, **keywords: Any) -> None:
+    def __init__(self, x0: Any, **config: Any) -> None:
         """The optimizer of start point `x0` and the keyword arguments of `type(self).Config`."""
-        config = type(self).Config
-        if config is None:
+        config_class = type(self).Config
+        if config_class is None:
             raise TypeError(f"{type(self).__name__} has no configuration class (Config)")
-        self._start(x0, config.of_keywords(type(self).__name__, keywords))
+        name = type(self).__name__
+        self._start(x0, config_class.of_keywords(name, config, type(self).method))
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         """Set the optimizer up from `x0` and its validated `config` (`_setup` first).
 
-        `config` is always a `type(self).Config` (`__init__` makes one, `build` checks it), so
-        an override keeps this signature and narrows `config` to its own configuration class
-        with `typing.cast` (a subclass of such a method reads its `settings`, declared narrower).
+        `config` is always a `type(self).Config` (`__init__` makes it), so an override keeps
+        this signature and reads `self._config`, declared with its own configuration class.
         """
         raise NotImplementedError(f"{type(self).__name__} does not implement _start")
 
     def _setup(self, x0: Any, config: OptimizerConfig) -> None:
         """The state every optimizer has: x0, its `bounds`, `direction` and `seed` (fields of
-        `config`, where the method has them), ids, and the stored configuration (x0 and every
-        field as given: what `config()` returns)."""
+        `config`, where the method has them), ids, and `config` itself (with x0 as given: what
+        `config()` returns)."""
         bounds = getattr(config, "bounds", None)
         direction = getattr(config, "direction", "maximize")
         seed = getattr(config, "seed", 0)
@@ -307,7 +303,8 @@ class Optimizer(ABC):
         check_seed(seed)
         self.seed = int(seed)
         self.rng = np.random.default_rng(self.seed)
-        self._config = {"x0": x0, **config.arguments()}
+        self._x0_given = x0
+        self._config = config
         self._next_id = 0
         self._pending: Query | None = None
         self._finished_ids: dict[int, str] = {}
@@ -399,23 +396,13 @@ class Optimizer(ABC):
         """Current best guess θ* (a copy)."""
 
     def config(self) -> dict[str, Any]:
-        """Every constructor argument, as plain JSON types (enough to rebuild the optimizer)."""
-        return {key: jsonable(value) for key, value in self._config.items()}
+        """The configuration as plain JSON types: x0 and every keyword argument, as given.
 
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer built from `config()` output."""
-        return cls(**dict(config))
-
-    @classmethod
-    def build(cls, x0: Any, config: OptimizerConfig) -> Self:
-        """The optimizer of start point `x0` and configuration `config` (a `cls.Config`)."""
-        check_config_class(cls, config)
-        if cls._start is Optimizer._start:  # a method with its own constructor
-            return cls(x0, **config.arguments())
-        optimizer = cls.__new__(cls)
-        optimizer._start(x0, config)
-        return optimizer
+        What a study stores; `make_optimizer(self.method, **self.config())` (or
+        `type(self)(**self.config())`) builds a fresh optimizer with the same configuration.
+        """
+        arguments = {"x0": self._x0_given, **self._config.arguments()}
+        return {key: jsonable(value) for key, value in arguments.items()}
 
     @property
     def sources(self) -> tuple[str, ...]:

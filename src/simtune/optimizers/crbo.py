@@ -91,11 +91,11 @@ class CRBO(GPBaseline):
 
     method = "crbo"
     Config = CRBOConfig
-    settings: CRBOConfig
+    _config: CRBOConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        gamma, beta = self.settings.gamma, self.settings.beta
+        gamma, beta = self._config.gamma, self._config.beta
         self.gamma = float(gamma)
         self.beta = float(beta)
         if self.ball_radius() is None:

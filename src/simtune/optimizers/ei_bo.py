@@ -13,8 +13,8 @@ usable gradients where EI underflows far from the data), maximized by multi-star
 Compute. log EI is evaluated on the closed-form posterior of simtune's GP
 (:class:`simtune.acquisition.improvement.ClosedFormLogEI`: the model is conditioned by a
 Cholesky extension per observation, nothing is refit or rebuilt), not on a GPyTorch
-`SingleTaskGP` rebuilt every step (`posterior="botorch"`, the earlier code path, kept so that
-studies stored before the option replay). Inside L-BFGS-B its value and gradient are computed in
+`SingleTaskGP` rebuilt every step (`posterior="botorch"`, the earlier code path, kept as the
+library's reference for the closed form). Inside L-BFGS-B its value and gradient are computed in
 closed form in numpy (`ClosedFormLogEI.value_and_grad`), not by torch autograd; the raw samples
 and the final candidates are scored by the torch expression. The closed form and the BoTorch
 path agree to rounding for the same y*; the queries to about L-BFGS-B's tolerance (≤ 3e-8 in the
@@ -81,26 +81,21 @@ class EIBO(GPBaseline):
         num_restarts: L-BFGS-B starts for the acquisition (default 10, BoTorch's recipe).
         raw_samples: Sobol samples scored to choose the starts (default 512).
         posterior: "closed-form" (default): log EI on the closed-form posterior of simtune's GP;
-            "botorch": on a BoTorch `SingleTaskGP` rebuilt every step (simtune before this
-            option; the same acquisition to rounding, about 20x slower at d = 52).
+            "botorch": on a BoTorch `SingleTaskGP` rebuilt every step (the same acquisition to
+            rounding, about 20x slower at d = 52).
         gradient: with posterior="closed-form", "closed-form" (default): L-BFGS-B on log EI's
-            numpy value and gradient; "autograd": on the torch expression and autograd (simtune
-            before this option; the same function to rounding, several times slower). A stored
-            study without the key replays with "autograd".
+            numpy value and gradient; "autograd": on the torch expression and autograd (the
+            same function to rounding, several times slower).
         seed: seed of the raw samples.
     """
 
     method = "ei-bo"
     Config = EIBOConfig
-    settings: EIBOConfig
+    _config: EIBOConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        self.posterior = self.settings.posterior
-
-    #: A configuration stored before the `posterior` argument existed was recorded with the
-    #: BoTorch model (:meth:`GPBaseline.from_config` fills it in), so old studies replay.
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"posterior": "botorch", "gradient": "autograd"}
+        self.posterior = self._config.posterior
 
     @property
     def theta(self) -> np.ndarray:
@@ -111,5 +106,5 @@ class EIBO(GPBaseline):
         if self.posterior == "botorch":
             return self._log_ei_point(*self._box())
         return self._closed_form_log_ei_point(
-            *self._box(), closed_form_gradient=self.settings.gradient == "closed-form"
+            *self._box(), closed_form_gradient=self._config.gradient == "closed-form"
         )

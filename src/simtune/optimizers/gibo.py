@@ -22,7 +22,7 @@ import math
 from collections import Counter
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import TYPE_CHECKING, Any, ClassVar, Self, TypedDict, cast
+from typing import TYPE_CHECKING, Any, ClassVar, TypedDict, cast
 
 import numpy as np
 import torch
@@ -43,7 +43,6 @@ from simtune.optimizers.base import (
     StateError,
     _array,
     _integer,
-    check_config_class,
     check_direction,
     check_seed,
 )
@@ -417,21 +416,17 @@ class GIBO(Optimizer):
             in the reference convention, False in the corrected one).
 
     The keyword arguments form a :class:`GIBOConfig` (each subclass has its own, `Config`),
-    validated when it is made; `GIBO.build(x0, GIBOConfig(...))` is `GIBO(x0, ...)`, and the
-    configuration is `settings`.
+    validated when it is made.
     """
 
     method = "gibo"
     Config: ClassVar[type[GIBOConfig]] = GIBOConfig
-    settings: GIBOConfig
+    _config: GIBOConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         """Set the optimizer up from `config`; subclasses extend it (their state after GIBO's)."""
-        check_config_class(type(self), config)
-        #: The validated configuration (what `config()` stores, with `x0`).
-        self.settings = cast(GIBOConfig, config)
-        c = self.settings
-        self._setup(x0, c)
+        self._setup(x0, config)
+        c = self._config
         from_sim = c.hyperparameters == "simulator"
         self._mean_from_first = c.mean_from_first
         #: Whether the constant mean (and the gaps' offsets) is re-estimated from the data,
@@ -1246,11 +1241,11 @@ class HCIGIBO(GIBO):
 
     method = "hci-gibo"
     Config = HCIGIBOConfig
-    settings: HCIGIBOConfig
+    _config: HCIGIBOConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = self.settings
+        c = self._config
         self.commitment = c.commitment_rule()
         self.step_halvings = c.resolved_step_halvings
         self.uncommitted = c.resolved_uncommitted
@@ -1264,29 +1259,7 @@ class HCIGIBO(GIBO):
             self.commitment.warn_if_infeasible(constant, max(self.eta_schedule.values()))
 
     def _max_free_updates(self) -> int:
-        return self.settings.resolved_max_free_updates
-
-    #: What a configuration stored before the calibrated commitment (simtune 0.1.0 study files)
-    #: meant by leaving these out: the published rule and update structure.
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {
-        "commitment": "heuristic",
-        "step_halvings": 0,
-        "uncommitted": "step",
-        "shorter_steps": "eager",
-        "evaluate_incumbent": True,
-        # The mean was fixed (0 unless stated) before it was estimated (deviations.md H12).
-        "mean_sd": 0.0,
-    }
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; a configuration stored before the
-        calibrated commitment existed (no "commitment" key) is rebuilt with the behaviour it
-        was recorded with, so old studies replay exactly."""
-        config = dict(config)
-        if "commitment" not in config:
-            config = {**cls.LEGACY_DEFAULTS, **config}
-        return cls(**config)
+        return self._config.resolved_max_free_updates
 
 
 def _eta_schedule(eta: float | Mapping[Any, float]) -> dict[int, float]:

@@ -16,7 +16,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Self, cast
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -122,23 +122,12 @@ class GPBaseline(Optimizer):
     update_unit: ClassVar[str] = "iteration"
     #: x0 and the shared keyword arguments (the fields of GPBaselineConfig).
     SHARED_ARGUMENTS: ClassVar[tuple[str, ...]] = ("x0", *GPBaselineConfig.names())
-
-    #: What a configuration stored before an argument existed meant by leaving it out (the
-    #: behaviour it was recorded with); `from_config` fills these in, so old studies replay.
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {}
-    settings: GPBaselineConfig
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; arguments missing from a configuration
-        stored by an earlier version take their `LEGACY_DEFAULTS` value."""
-        return cls(**{**cls.LEGACY_DEFAULTS, **dict(config)})
+    _config: GPBaselineConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         """The shared state from the validated `config`; a subclass extends it (after this)."""
-        #: The validated configuration (what `config()` stores, with `x0`).
-        self.settings = c = cast(GPBaselineConfig, config)
-        self._setup(x0, c)
+        self._setup(x0, config)
+        c = self._config
         self.kernel = SEKernel.create(c.lengthscale, c.outputscale, self.dim)
         self.noise = float(c.noise)
         self.prior_mean = float(c.mean)

@@ -36,8 +36,7 @@ with the known hyperparameters built from simtune's GP:
 
 query="continuous" is the earlier simtune rule: the library's `LocalEntropySearch`, unchanged
 (its own ascent by autograd), maximized by multi-start L-BFGS-B (num_restarts from
-raw_samples); a study stored before the `query` argument existed replays with it
-(`LEGACY_DEFAULTS`).
+raw_samples).
 
 Compute (one core of a busy 2-core CPU). The continuous rule took 397 s per 200-evaluation job at
 d = 52 on average (docs/figures/synthetic/bo-baselines/time.md) with L = 16, P = 32, K = 4 and 3
@@ -125,7 +124,7 @@ class LES(GPBaseline):
         sequence_subsample_size: support points kept per path (conditioning size).
         query: "support" (default): the query is the support point with the largest α (the
             rule of the LES paper's code); "continuous": α maximized over the whole box by
-            multi-start L-BFGS-B (simtune before this option; uses num_restarts, raw_samples).
+            multi-start L-BFGS-B (uses num_restarts, raw_samples).
         num_restarts: L-BFGS-B starts for α (query="continuous" only).
         raw_samples: Sobol raw samples for α (query="continuous" only).
         seed: seed of the paths and raw samples.
@@ -133,15 +132,11 @@ class LES(GPBaseline):
 
     method = "les"
     Config = LESConfig
-    settings: LESConfig
-
-    #: A configuration stored before the `query` argument existed was recorded with the
-    #: continuous maximization (:meth:`GPBaseline.from_config` fills it in).
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"query": "continuous"}
+    _config: LESConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = self.settings
+        c = self._config
         self.num_path_samples = int(c.num_path_samples)
         self.num_descent_steps = int(c.num_descent_steps)
         self.learning_rate = float(c.learning_rate)

@@ -20,17 +20,15 @@ Compute. Both bounds are maximized by multi-start L-BFGS-B; with `gradient="clos
 (default) each L-BFGS-B evaluation uses the bound's closed-form numpy value and gradient
 (`LowerBound.value_and_grad`, `LookAheadBound.value_and_grad` in
 :mod:`simtune.acquisition.confidence`), with `gradient="autograd"` a torch forward and
-`torch.autograd.grad` (simtune before this option; a stored study without the `gradient` key
-replays with it). The two are the same function and gradient to rounding, but the bounds are
+`torch.autograd.grad`. The two are the same function and gradient to rounding, but the bounds are
 flat near their maxima, so L-BFGS-B's stopping point moves with the last bits of the gradient:
 the queries of the two paths agree to about 1e-9-1e-3, not bit for bit.
 """
 
 from __future__ import annotations
 
-from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -78,24 +76,18 @@ class MinUCB(GIBO):
     Args:
         beta: confidence weight β of μ − βσ (default 1).
         gradient: "closed-form" (default): L-BFGS-B on the bound's closed-form value and
-            gradient; "autograd": on a torch forward and autograd (simtune before this option;
-            the same function to rounding, several times slower; see the module docstring).
+            gradient; "autograd": on a torch forward and autograd (the same function to
+            rounding, several times slower; see the module docstring).
     """
 
     method = "minucb"
     Config = MinUCBConfig
-    settings: MinUCBConfig
+    _config: MinUCBConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        self.beta = float(self.settings.beta)
-        self.gradient = self.settings.gradient
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; a configuration stored before the
-        `gradient` argument existed was recorded with autograd, so old studies replay."""
-        return super().from_config({"gradient": "autograd", **dict(config)})
+        self.beta = float(self._config.beta)
+        self.gradient = self._config.gradient
 
     def _acquired(self, bound: LowerBound | LookAheadBound) -> Acquisition:
         """`bound` as `maximize` should see it: with its closed-form gradient, or (autograd)

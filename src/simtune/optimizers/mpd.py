@@ -64,13 +64,13 @@ class MPD(GIBO):
 
     method = "mpd"
     Config = MPDConfig
-    settings: MPDConfig
+    _config: MPDConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        self.threshold = float(self.settings.threshold)
-        self.walk_step = float(self.settings.walk_step)
-        self.max_walk_steps = int(self.settings.max_walk_steps)
+        self.threshold = float(self._config.threshold)
+        self.walk_step = float(self._config.walk_step)
+        self.max_walk_steps = int(self._config.max_walk_steps)
         #: Moves of the walk in each update (for reports).
         self.walk_lengths: list[int] = []
 

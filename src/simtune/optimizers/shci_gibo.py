@@ -27,7 +27,7 @@ import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Any, ClassVar, Self, cast
+from typing import Any, ClassVar, cast
 
 import torch
 
@@ -36,9 +36,6 @@ from simtune.models.kernels import DTYPE, SEKernel
 from simtune.models.prior import SIM_NOISE_FLOOR
 from simtune.optimizers.base import OptimizerConfig, check_bounds
 from simtune.optimizers.gibo import HCIGIBO, REAL, Candidate, HCIGIBOConfig
-
-#: The simulator-noise floor (× σ_f²) of studies stored before `sim_noise_floor` existed.
-LEGACY_SIM_NOISE_FLOOR = 1e-6
 
 GAP_PLACEMENTS = ("sim", "real")
 #: hyperparameters="simulator": β = BETA_FRACTION · σ_f² Σ_j 1/l_j² (the prior trace of Σ').
@@ -170,23 +167,14 @@ class SHCIGIBO(HCIGIBO):
 
     method = "s-hci-gibo"
     Config = SHCIGIBOConfig
-    settings: SHCIGIBOConfig
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; a configuration stored before
-        `sim_noise_floor` existed fitted its simulator noise with the floor 1e-6 · σ_f² and is
-        rebuilt with it, so old studies replay exactly."""
-        config = dict(config)
-        config.setdefault("sim_noise_floor", LEGACY_SIM_NOISE_FLOOR)
-        return super().from_config(config)
+    _config: SHCIGIBOConfig
 
     #: The simulator priors once the simulator fit filled them in (hyperparameters="simulator").
     _fitted_priors: dict[str, SimulatorPrior] | None = None
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = self.settings
+        c = self._config
         self.gap_on = c.gap_on
         self._beta_given = c.beta is not None
         self.beta = 1.0 if c.beta is None else float(c.beta)
@@ -198,27 +186,27 @@ class SHCIGIBO(HCIGIBO):
         self._fixed_box = None if isinstance(box, str) else check_bounds(box, self.dim)
 
     # ------------------------------------------------------------------ hooks of GIBO
-    # They run inside GIBO's setup, so they read the configuration (`settings`), not state
+    # They run inside GIBO's setup, so they read the configuration (`_config`), not state
     # that this class sets up after GIBO's.
     def _default_window(self) -> int | None:
         # The published dual model keeps every observation (its window clip is dead code).
-        return None if self.settings.convention == "reference" else 5 * self.dim
+        return None if self._config.convention == "reference" else 5 * self.dim
 
     # A read-only property over the base's writable attribute (no stub at fault: the one
     # assignment, in GIBO's `_setup_prior`, runs only without simulators, never here).
     @property
     def simulator_names(self) -> tuple[str, ...]:  # type: ignore[override]  # read-only, see above
-        return tuple(self.settings.priors)
+        return tuple(self._config.priors)
 
     @property
     def _priors(self) -> dict[str, SimulatorPrior]:
         fitted = self._fitted_priors
-        return dict(self.settings.priors if fitted is None else fitted)
+        return dict(self._config.priors if fitted is None else fitted)
 
     def _empty_model(self) -> MultiSourceDerivativeGP:
         noise = [self.noise]
         gaps: dict[int, SEKernel] = {}
-        gap_on = self.settings.gap_on
+        gap_on = self._config.gap_on
         for index, prior in enumerate(self._priors.values(), start=1):
             noise.append(self.noise if prior.noise is None else float(prior.noise))
             # None (hyperparameters="simulator", before the fit): a placeholder until the fit.
@@ -253,7 +241,7 @@ class SHCIGIBO(HCIGIBO):
             fitted[name] = SimulatorPrior(
                 prior.search_lengthscale if stated.lengthscale is None else stated.lengthscale,
                 prior.gap_outputscale if stated.outputscale is None else stated.outputscale,
-                prior.sim_model_noise(self.settings.sim_noise_floor)
+                prior.sim_model_noise(self._config.sim_noise_floor)
                 if stated.noise is None
                 else stated.noise,
                 stated.cost,
@@ -284,7 +272,7 @@ class SHCIGIBO(HCIGIBO):
     ) -> dict[int, SEKernel]:
         out = dict(gaps)
         index = self._gap_index()
-        stated = self.settings.priors[self._prior_source].lengthscale is not None
+        stated = self._config.priors[self._prior_source].lengthscale is not None
         scale = 1.0 if stated else length
         out[index] = SEKernel(out[index].lengthscale * scale, outputscale)
         return out

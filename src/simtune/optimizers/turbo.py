@@ -45,7 +45,7 @@ import logging
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -158,13 +158,13 @@ class TuRBO(GPBaseline):
 
     method = "turbo"
     Config = TuRBOConfig
-    settings: TuRBOConfig
+    _config: TuRBOConfig
     #: Never None: TuRBO needs bounds (`BoundedGPBaselineConfig`).
     bounds: tuple[np.ndarray, np.ndarray]
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        c = self.settings
+        c = self._config
         acquisition, sampler, n_features, centre = c.acquisition, c.sampler, c.n_features, c.centre
         length_init, length_min, length_max = c.length_init, c.length_min, c.length_max
         success_tolerance, failure_tolerance = c.success_tolerance, c.failure_tolerance
@@ -201,19 +201,6 @@ class TuRBO(GPBaseline):
         self._phase = "initial"
         # The recommendation of centre="posterior-mean", cached per (data count, kernel).
         self._recommended: tuple[tuple[int, SEKernel], np.ndarray] | None = None
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; a configuration stored before the centre
-        rule existed (no "centre" key) is rebuilt with the settings it was recorded with
-        (`LEGACY_DEFAULTS` under its own keys), so old studies replay exactly."""
-        config = dict(config)
-        if "centre" not in config:
-            config = {**cls.LEGACY_DEFAULTS, **config}
-        return cls(**config)
-
-    #: The settings of a configuration stored before they were arguments.
-    LEGACY_DEFAULTS: ClassVar[dict[str, Any]] = {"centre": "best-observed", "sampler": "exact"}
 
     @property
     def theta(self) -> np.ndarray:

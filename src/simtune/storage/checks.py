@@ -66,20 +66,20 @@ def normalized(value: Any, what: str) -> Any:
 def describe(optimizer: Optimizer) -> tuple[str, dict[str, Any]]:
     """(method, JSON configuration) of an optimizer a study can store and rebuild exactly."""
     cls = type(optimizer)
-    from simtune.optimizers import METHODS  # the registry imports torch: only here
+    from simtune.optimizers import METHODS, make_optimizer  # torch: only here
 
     if METHODS.get(cls.method) is not cls:
         raise ValueError(
             f"{cls.__name__} is not a registered optimizer (simtune.optimizers.METHODS has "
-            f"{sorted(METHODS)}); a study rebuilds its optimizer by method name"
+            f"{list(METHODS)}); a study rebuilds its optimizer by method name"
         )
     config = normalized(optimizer.config(), f"the configuration of {cls.__name__}")
-    rebuilt = normalized(cls.from_config(config).config(), "the rebuilt configuration")
+    rebuilt = normalized(make_optimizer(cls.method, **config).config(), "the rebuilt configuration")
     if rebuilt != config:
         keys = sorted(key for key in config if rebuilt.get(key) != config[key])
         raise ValueError(
-            f"{cls.__name__}.from_config(config()) does not reproduce its configuration "
-            f"(differs in {keys}), so the study could not be resumed exactly"
+            f"make_optimizer({cls.method!r}, **config()) does not reproduce the configuration "
+            f"of {cls.__name__} (differs in {keys}), so the study could not be resumed exactly"
         )
     return cls.method, config
 

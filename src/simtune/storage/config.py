@@ -1,7 +1,7 @@
 """Study configuration files (TOML) for `simtune study create`.
 
     [study]
-    method = "s-hci-gibo"            # a name in simtune.METHODS
+    method = "s-hci-gibo"            # a name in simtune.optimizers.METHOD_NAMES
     seed = 0
     budget = 20                      # real evaluations
     x0 = [0.5, 0.5]                  # or a number together with `dimension`
@@ -9,15 +9,16 @@
     bounds = [[0.0, 0.0], [1.0, 1.0]]  # optional (lower, upper); numbers apply to every entry
     direction = "maximize"           # optional: "maximize" (default) or "minimize"
 
-    [optimizer]                      # keyword arguments of the method's constructor
+    [optimizer]                      # the method's configuration (keyword arguments)
     lengthscale = 0.3
     outputscale = 1.0
     noise = 1e-4
     eta = 0.2
 
-The [optimizer] table is read into the method's configuration class (`METHODS[method].Config`,
-e.g. :class:`~simtune.optimizers.gibo.HCIGIBOConfig`) when the file is loaded, so an unknown key
-or an invalid value is reported then, with the file's name. See `examples/robot_study.toml`.
+The [optimizer] table is checked against the method's configuration class (`cls.Config`, e.g.
+:class:`~simtune.optimizers.gibo.HCIGIBOConfig`) when the file is loaded, so a key the method
+does not read or an invalid value is reported then, with the file's name. See
+`examples/robot_study.toml`.
 """
 
 from __future__ import annotations
@@ -29,8 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from simtune.optimizers import METHODS, Optimizer
-from simtune.optimizers.base import OptimizerConfig
+from simtune.optimizers import METHOD_NAMES, METHODS, Optimizer, make_optimizer
 from simtune.storage.checks import MAX_INTEGER
 from simtune.storage.errors import StudyConfigError
 
@@ -46,29 +46,24 @@ class StudyConfig:
     Attributes:
         method: optimizer registry name.
         budget: real evaluations.
-        options: every constructor keyword of the optimizer (x0, bounds, seed included).
+        config: the optimizer's configuration: x0 and the method's keywords (bounds, seed and
+            direction included), validated against the method's `Config` when loaded.
         path: the file it was read from.
-        settings: the options other than x0 as the method's validated configuration (None:
-            build from `options`).
     """
 
     method: str
     budget: int
-    options: dict[str, Any]
+    config: dict[str, Any]
     path: Path
-    settings: OptimizerConfig | None = None
 
     def build(self) -> Optimizer:
-        """A fresh optimizer with these options.
+        """A fresh optimizer of this configuration (`make_optimizer(method, **config)`).
 
         Raises:
-            StudyConfigError: the method rejects the options (the message names them).
+            StudyConfigError: the method rejects the configuration (the message names it).
         """
-        cls = METHODS[self.method]
         try:
-            if self.settings is not None:
-                return cls.build(self.options["x0"], self.settings)
-            return cls(**self.options)
+            return make_optimizer(self.method, **self.config)
         except (TypeError, ValueError) as error:
             raise _invalid(self.path, self.method, error) from error
 
@@ -109,33 +104,32 @@ def load_study_config(
         raise StudyConfigError(f"{path}: set {misplaced} in [study], not in [optimizer]")
 
     chosen = _method(study.get("method"), method, path)
-    options: dict[str, Any] = dict(optimizer)
-    options["x0"] = _x0(study, path)
+    config: dict[str, Any] = dict(optimizer)
+    config["x0"] = _x0(study, path)
     if "bounds" in study:
-        options["bounds"] = _bounds(study["bounds"], len(options["x0"]), path)
+        config["bounds"] = _bounds(study["bounds"], len(config["x0"]), path)
     if "direction" in study:
-        options["direction"] = study["direction"]
-    options["seed"] = _non_negative(
-        seed if seed is not None else study.get("seed", 0), "seed", path
-    )
+        config["direction"] = study["direction"]
+    config["seed"] = _non_negative(seed if seed is not None else study.get("seed", 0), "seed", path)
     if budget is None and "budget" not in study:
         raise StudyConfigError(f"{path}: [study] needs budget = N (real evaluations)")
     total = _non_negative(budget if budget is not None else study["budget"], "budget", path)
-    return StudyConfig(chosen, total, options, path, _settings(chosen, options, path))
+    _check_config(chosen, config, path)
+    return StudyConfig(chosen, total, config, path)
 
 
-def _settings(method: str, options: Mapping[str, Any], path: Path) -> OptimizerConfig:
-    """The options other than x0 as the method's configuration (`METHODS[method].Config`)."""
-    config: Any = METHODS[method].Config
-    names = config.names()
-    unknown = sorted(set(options) - {"x0", *names})
+def _check_config(method: str, config: Mapping[str, Any], path: Path) -> None:
+    """Refuse keys the method does not read and invalid values (its `Config`'s checks)."""
+    config_class: Any = METHODS[method].Config
+    names = config_class.names()
+    unknown = sorted(set(config) - {"x0", *names})
     if unknown:
         allowed = [name for name in names if name not in STUDY_ARGUMENTS]
         raise StudyConfigError(
             f"{path}: unknown [optimizer] keys {unknown} for method {method!r}; allowed: {allowed}"
         )
     try:
-        return config(**{name: value for name, value in options.items() if name != "x0"})
+        config_class(**{name: value for name, value in config.items() if name != "x0"})
     except (TypeError, ValueError) as error:
         raise _invalid(path, method, error) from error
 
@@ -164,8 +158,10 @@ def _method(in_file: Any, given: str | None, path: Path) -> str:
     method = given if given is not None else in_file
     if method is None:
         raise StudyConfigError(f"{path}: no method (set [study] method or pass --method)")
-    if method not in METHODS:
-        raise StudyConfigError(f"{path}: unknown method {method!r}; choose from {sorted(METHODS)}")
+    if method not in METHOD_NAMES:
+        raise StudyConfigError(
+            f"{path}: unknown method {method!r}; choose from {list(METHOD_NAMES)}"
+        )
     return str(method)
 
 

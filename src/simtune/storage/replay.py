@@ -52,17 +52,16 @@ def rebuild_optimizer(header: StudyHeader) -> Optimizer:
             (:mod:`simtune.storage.versions`), or its method or configuration is not one this
             simtune builds.
     """
-    from simtune.optimizers import METHODS  # the registry imports torch: only here
+    from simtune.optimizers import METHOD_NAMES, make_optimizer  # torch: only when called
 
     config = readable_config(header)
-    cls = METHODS.get(header.method)
-    if cls is None:
+    if header.method not in METHOD_NAMES:
         raise ReplayError(
             f"study {header.name!r} uses method {header.method!r}, which this simtune does not "
-            f"provide ({sorted(METHODS)}). {versions_note(header)}"
+            f"provide ({list(METHOD_NAMES)}). {versions_note(header)}"
         )
     try:
-        return cls.from_config(config)
+        return make_optimizer(header.method, **config)
     except (TypeError, ValueError) as error:
         raise ReplayError(
             f"cannot rebuild the optimizer of study {header.name!r} from its stored "
