@@ -82,6 +82,8 @@ def test_keywords_go_through_the_methods_config_with_the_tasks_bounds_and_direct
     }
     with pytest.raises(ValueError, match="eta must be a positive"):
         task_config(Quadratic(), "gibo", {**CONFIG, "eta": -1.0})
+    with pytest.raises(TypeError, match=r"\['eta'\] \(eta: .*method 'minucb' takes"):
+        task_config(Quadratic(), "minucb", {**CONFIG, "eta": 0.2})
     with pytest.raises(ValueError, match="unknown method 'bo'"):
         task_config(Quadratic(), "bo", CONFIG)
     from_keywords = execute_trial(Quadratic(), "gibo", CONFIG, budget=5).optimizer

@@ -3,7 +3,8 @@ registry and the one builder by name (`make_optimizer`).
 
 Oracles: the constructors' signatures (the fields are their keyword arguments, with the same
 defaults), the constructors themselves (same validation messages, same `config()`, same
-queries), and dataclass semantics (frozen).
+queries), dataclass semantics (frozen), and for a keyword a method refuses as unused, the
+queries of the method with that attribute changed (the same).
 """
 
 from __future__ import annotations
@@ -113,6 +114,7 @@ def test_the_fields_are_the_constructor_keywords_with_their_defaults(cls: type) 
     fields = {
         f.name: inspect.Parameter.empty if f.default is dataclasses.MISSING else f.default
         for f in dataclasses.fields(cls.Config)
+        if f.init  # the unused ones are refused (below)
     }
     assert next(iter(parameters)) == "x0"
     assert fields == keywords
@@ -301,6 +303,37 @@ def test_a_misspelled_keyword_is_refused_naming_the_method_and_the_accepted_keys
         assert message.startswith(f"{cls.__name__}() got unexpected keyword arguments")
         assert "'lenghtscale'" in message and f"method {method!r} takes" in message
         assert str(accepted[1:]) in message
+
+
+#: The keywords a method inherits but never reads, which it therefore refuses.
+UNUSED = {
+    "mpd": {"eta", "normalize_step"},
+    "minucb": {"eta", "normalize_step"},
+    "la-minucb": {"eta", "normalize_step"},
+}
+
+
+@pytest.mark.parametrize("method", METHOD_NAMES)
+def test_a_config_accepts_only_the_keys_its_method_reads(method: str) -> None:
+    cls = METHODS[method]
+    assert set(cls.Config.unused()) == UNUSED.get(method, set())
+    for key in UNUSED.get(method, ()):
+        assert key not in cls.Config.names() and key not in inspect.signature(cls).parameters
+        with pytest.raises(TypeError, match=rf"\['{key}'\] \({key}: the step is "):
+            make_optimizer(method, x0=[0.5, 0.4], lengthscale=0.3, **{key: 0.1})
+        with pytest.raises(TypeError, match=key):
+            cls.Config(lengthscale=0.3, **{key: 0.1})
+        assert key not in cls([0.5, 0.4], lengthscale=0.3).config()
+
+
+@pytest.mark.parametrize("cls", [MPD, MinUCB, LAMinUCB], ids=lambda cls: cls.method)
+def test_the_refused_step_keys_never_changed_a_query(cls: type) -> None:
+    # The oracle for "unused": the state GIBO's step would read from eta and normalize_step,
+    # changed after construction, leaves every query as it was.
+    default = cls([0.5, 0.4], lengthscale=0.3)
+    changed = cls([0.5, 0.4], lengthscale=0.3)
+    changed.eta_schedule, changed.normalize_step = {0: 0.05, 1: 0.9}, False
+    assert queries(changed, 6) == queries(default, 6)
 
 
 def test_a_missing_required_keyword_is_refused_naming_it() -> None:

@@ -244,6 +244,11 @@ def test_example_config_builds_the_documented_optimizer():
             "invalid settings for method 'gibo': lengthscale",
         ),
         (
+            "[study]\nmethod='minucb'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\neta=0.2\n",
+            "unknown [optimizer] keys ['eta'] for method 'minucb' (eta: the step is to the best "
+            "confidence bound nearby, not along the gradient); allowed: ['lengthscale',",
+        ),
+        (
             "[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nspeed=1\n",
             "unknown [optimizer] keys ['speed'] for method 'ars'; allowed: ['nu', 'step_size',",
         ),

@@ -81,8 +81,8 @@ def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
     """The configuration keywords of `method` at tuning scale `scale` (1: the published ones).
 
     The scale multiplies the method's step and search-region sizes: ARS's step α and noise ν
-    (published 0.02 and 0.2·l(d)); GIBO's loop (GIBO family, MinUCB, LA-MinUCB) η and δ (0.25,
-    0.2; MinUCB and LA-MinUCB ignore η, their bound sets the step, so only δ moves them);
+    (published 0.02 and 0.2·l(d)); the GIBO family's η and δ (0.25, 0.2); MinUCB's and
+    LA-MinUCB's δ (0.2; they take no η, their bound sets the step);
     MPD δ and its walk step (0.2, 0.01); TuRBO-1's initial trust-region length (0.8; the
     largest length 1.6 rises with it); CRBO takes γ from :data:`CRBO_GAMMAS`. EI-BO and LES
     have no such setting (their acquisition ranges over the whole box): an empty dict.
@@ -93,8 +93,10 @@ def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
         raise ValueError(f"scale must be one of {TUNING_SCALES}, got {scale!r}")
     if method == "ars":
         return {"nu": 0.2 * scale * mean_lengthscale(d), "step_size": 0.02 * scale}
-    if method in ("gibo", "hci-gibo", "s-hci-gibo", "minucb", "la-minucb"):
+    if method in ("gibo", "hci-gibo", "s-hci-gibo"):
         return {"eta": 0.25 * scale, "delta": 0.2 * scale}
+    if method in ("minucb", "la-minucb"):
+        return {"delta": 0.2 * scale}
     if method == "mpd":
         return {"delta": 0.2 * scale, "walk_step": 0.01 * scale}
     if method == "turbo":

@@ -171,6 +171,10 @@ class OptimizerConfig:
     A subclass lists a method's keyword arguments (everything but `x0`) as fields, with the
     constructor's defaults, and refuses invalid values in `__post_init__`, so a configuration
     that exists is one the method accepts (up to checks that need `x0`, such as shapes).
+
+    A configuration holds only what its method reads: a subclass that inherits a keyword its
+    method never uses redeclares it with :func:`unused`, which takes it out of the constructor
+    (and out of `config()`), and a call that passes it is refused with the reason.
     """
 
     def arguments(self) -> dict[str, Any]:
@@ -181,6 +185,11 @@ class OptimizerConfig:
     def names(cls) -> tuple[str, ...]:
         """The keyword arguments this configuration holds, in order."""
         return tuple(f.name for f in fields(cls) if f.init)
+
+    @classmethod
+    def unused(cls) -> dict[str, str]:
+        """The inherited keywords this method does not read (refused), with the reason."""
+        return {f.name: f.metadata[UNUSED] for f in fields(cls) if UNUSED in f.metadata}
 
     @classmethod
     def signature(cls) -> inspect.Signature:
@@ -207,15 +216,18 @@ class OptimizerConfig:
             method: its registry name, also named in messages ("": none).
 
         Raises:
-            TypeError: For a keyword that is not a field, or a missing required one; the
-                message names the keyword, the method and the keywords it takes.
+            TypeError: For a keyword that is not a field (or one the method does not read: the
+                message gives the reason), or a missing required one; the message names the
+                keyword, the method and the keywords it takes.
         """
         names = cls.names()
         unknown = [name for name in keywords if name not in names]
         taker = f"method {method!r}" if method else "it"
         if unknown:
+            reasons = cls.unused()
+            why = "".join(f" ({name}: {reasons[name]})" for name in unknown if name in reasons)
             raise TypeError(
-                f"{caller}() got unexpected keyword arguments {unknown}; {taker} takes x0 "
+                f"{caller}() got unexpected keyword arguments {unknown}{why}; {taker} takes x0 "
                 f"and {list(names)}"
             )
         required = [
@@ -229,12 +241,25 @@ class OptimizerConfig:
         return cls(**keywords)
 
 
+UNUSED = "simtune.unused"
+
+
+def unused(default: Any, reason: str) -> Any:
+    """A field of a parent configuration that this method does not read (`reason`: why).
+
+    Redeclaring an inherited field as `name: type = unused(default, "...")` keeps its place and
+    value for the parent's code but removes it from the constructor, the signature and the
+    stored configuration; passing it is a `TypeError` that gives `reason`.
+    """
+    return field(default=default, init=False, repr=False, compare=False, metadata={UNUSED: reason})
+
+
 class Optimizer(ABC):
     """Base class: validation, ids, the pending query, and the routine driver.
 
     A method declares its keyword arguments once, as the fields of its configuration class
     (`Config`, a frozen :class:`OptimizerConfig`); the constructor `cls(x0, **config)` makes
-    the configuration from them (refusing a keyword it does not take) and calls
+    the configuration from them (refusing a keyword the method does not read) and calls
     `_start(x0, config)`, which a method implements: it calls `_setup(...)` (this class's
     state, which keeps `config`: what a study stores and replays), then sets up its own state.
     `inspect.signature(cls)` (and so `help(cls)`) shows the keywords with their defaults,

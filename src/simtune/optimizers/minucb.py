@@ -27,6 +27,7 @@ the queries of the two paths agree to about 1e-9-1e-3, not bit for bit.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -36,19 +37,23 @@ import torch
 from simtune.acquisition.confidence import LookAheadBound, LowerBound, lower_bound
 from simtune.acquisition.optimize import Acquisition
 from simtune.models.kernels import as_float64
-from simtune.optimizers.base import OptimizerConfig
+from simtune.optimizers.base import OptimizerConfig, unused
 from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
 
 #: How L-BFGS-B gets the bounds' gradients (the `gradient` argument).
 GRADIENTS = ("closed-form", "autograd")
+_STEP_IS_THE_BOUND = "the step is to the best confidence bound nearby, not along the gradient"
 
 
 @dataclass(frozen=True, kw_only=True)
 class MinUCBConfig(GIBOConfig):
-    """The keyword arguments of :class:`MinUCB` (see there): GIBO's and the bound's weight."""
+    """The keyword arguments of :class:`MinUCB` (see there): GIBO's but the step's, and the
+    bound's weight."""
 
     optimizer: ClassVar[str] = "MinUCB"
 
+    eta: float | Mapping[int, float] = unused(0.25, _STEP_IS_THE_BOUND)
+    normalize_step: bool = unused(True, _STEP_IS_THE_BOUND)
     beta: float = 1.0
     gradient: str = "closed-form"
 
@@ -70,8 +75,8 @@ class LAMinUCBConfig(MinUCBConfig):
 class MinUCB(GIBO):
     """MinUCB, ask/tell: GIBO's queries, then a step to the best confidence bound nearby.
 
-    Takes every `GIBO` argument (`eta` and `normalize_step` are unused: the bound sets the
-    step) plus:
+    Takes every `GIBO` argument but `eta` and `normalize_step` (the bound sets the step; they
+    are refused) plus:
 
     Args:
         beta: confidence weight β of μ − βσ (default 1).

@@ -16,22 +16,28 @@ step 0.01, at most 10 000 moves, fixed hyperparameters.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import numpy as np
 
 from simtune.acquisition.descent import ExpectedAscent, most_probable_ascent
-from simtune.optimizers.base import OptimizerConfig
+from simtune.optimizers.base import OptimizerConfig, unused
 from simtune.optimizers.gibo import GIBO, GIBOConfig, UpdateRecord
+
+_STEP_IS_THE_WALK = "the step is a walk along the most probable ascent direction"
 
 
 @dataclass(frozen=True, kw_only=True)
 class MPDConfig(GIBOConfig):
-    """The keyword arguments of :class:`MPD` (see there): GIBO's and the walk's."""
+    """The keyword arguments of :class:`MPD` (see there): GIBO's but the step's, and the
+    walk's."""
 
     optimizer: ClassVar[str] = "MPD"
 
+    eta: float | Mapping[int, float] = unused(0.25, _STEP_IS_THE_WALK)
+    normalize_step: bool = unused(True, _STEP_IS_THE_WALK)
     threshold: float = 0.65
     walk_step: float = 0.01
     max_walk_steps: int = 10_000
@@ -49,8 +55,8 @@ class MPDConfig(GIBOConfig):
 class MPD(GIBO):
     """MPD, ask/tell: GIBO's loop with the probability-of-descent acquisition and walk.
 
-    Takes every `GIBO` argument (`eta` and `normalize_step` are unused: the walk sets the step)
-    plus:
+    Takes every `GIBO` argument but `eta` and `normalize_step` (the walk sets the step; they
+    are refused) plus:
 
     Args:
         threshold: the walk continues while p* ≥ threshold (published: 0.65).

@@ -125,8 +125,11 @@ def _check_config(method: str, config: Mapping[str, Any], path: Path) -> None:
     unknown = sorted(set(config) - {"x0", *names})
     if unknown:
         allowed = [name for name in names if name not in STUDY_ARGUMENTS]
+        reasons = config_class.unused()
+        why = "".join(f" ({name}: {reasons[name]})" for name in unknown if name in reasons)
         raise StudyConfigError(
-            f"{path}: unknown [optimizer] keys {unknown} for method {method!r}; allowed: {allowed}"
+            f"{path}: unknown [optimizer] keys {unknown} for method {method!r}{why}; allowed: "
+            f"{allowed}"
         )
     try:
         config_class(**{name: value for name, value in config.items() if name != "x0"})
