@@ -254,9 +254,6 @@ def test_create_with_load_if_exists_creates_then_resumes_the_same_study(tmp_path
         assert told(study) == expected
         assert study.budget == BUDGET
         assert study.ask() == pending
-    # The earlier name does the same.
-    with Study.create_or_resume(path, "s", make_hci(), budget=99) as study:
-        assert told(study) == expected
     # Without it, an existing name is still refused; a differently configured optimizer too.
     with pytest.raises(simtune.storage.StudyExistsError):
         Study.create(path, "s", make_hci())

@@ -261,13 +261,6 @@ class Study(StudyView):
             raise
         return study
 
-    @classmethod
-    def create_or_resume(
-        cls, path: str | Path, name: str, optimizer: Optimizer, **keywords: Any
-    ) -> Study:
-        """:meth:`create` with `load_if_exists=True` (the same keywords): the earlier name."""
-        return cls.create(path, name, optimizer, load_if_exists=True, **keywords)
-
     # ------------------------------------------------------------------ ask / tell
     def ask(self) -> Query:
         """The next query, recorded before it is returned.
