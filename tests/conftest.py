@@ -61,9 +61,18 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
     "tests/storage/test_study_concurrency.py": None,
     "tests/storage/test_study_crash_safety.py": None,
     "tests/storage/test_study_run_safety.py": None,
-    "tests/storage/test_study_value_range.py": None,
-    "tests/storage/test_study_input_checks.py": None,
-    "tests/storage/test_study_edit_commands.py": None,
+    "tests/storage/test_study_value_range.py": (
+        "test_the_limits_themselves_are_safe",
+        "test_api_rejections_name_the_value_and_leave_file_and_object_unchanged",
+        "test_a_value_the_optimizer_itself_chokes_on_is_rolled_back",
+        "test_an_evaluator_printing_1e308_is_a_stored_failure_not_a_bricked_study",
+    ),
+    "tests/storage/test_study_input_checks.py": ("test_a_closed_pipe_ends_status_quietly",),
+    "tests/storage/test_study_edit_commands.py": (
+        "test_edits_are_refused_while_a_runner_holds_the_study",
+        "test_run_prints_a_line_when_each_evaluation_starts",
+        "test_run_shows_the_elapsed_time_on_a_terminal",
+    ),
     "tests/storage/test_study_simulator_prior.py": None,
     "tests/storage/test_study_snapshots.py": (
         "test_the_study_commands_and_verify",

@@ -124,6 +124,19 @@ def test_atomic_write_leaves_no_partial_file(tmp_path: Path) -> None:
     assert list(target.parent.iterdir()) == []
 
 
+def simtune_main(capsys, *args: str | Path) -> tuple[int, str, str]:
+    """`simtune ARGS` in this process: (exit status, stdout, stderr)."""
+    from simtune.cli.main import main
+
+    capsys.readouterr()
+    try:
+        status = main([str(arg) for arg in args])
+    except SystemExit as exit:  # argparse's usage errors
+        status = exit.code if isinstance(exit.code, int) else 1
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
 def _bench_command(out: Path, workers: int) -> list[str]:
     return [
         sys.executable,
@@ -343,7 +356,7 @@ def test_a_results_directory_written_with_the_mode_field_resumes_and_aggregates(
     assert json.dumps(calibration_table(old_records)) == json.dumps(calibration_table(new_records))
 
 
-def test_plot_merges_directories_and_compares_common_objectives(tmp_path: Path) -> None:
+def test_plot_merges_directories_and_compares_common_objectives(tmp_path: Path, capsys) -> None:
     """A partial sweep of one method in another directory: merged, then cut to the shared
     objectives; the timing table counts the jobs it used."""
     run_sweep(
@@ -366,45 +379,28 @@ def test_plot_merges_directories_and_compares_common_objectives(tmp_path: Path) 
     cpu = np.mean([r["cpu_seconds"] for r in records if r["label"] == "ars"])
     assert timing["ars"]["mean CPU s/job"] == pytest.approx(cpu)
     out = tmp_path / "merged"
-    done = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "simtune",
-            "plot",
-            "synthetic",
-            str(tmp_path / "a"),
-            str(tmp_path / "b"),
-            "--common-objectives",
-            "--out",
-            str(out),
-        ],
-        capture_output=True,
-        text=True,
-        check=True,
-    )
-    rows = [line for line in done.stdout.splitlines() if line.startswith("| ars |")]
-    assert rows and rows[0].startswith("| ars | 4 | 1 |"), done.stdout  # one objective, not 3
+    status, stdout, stderr = simtune_main(
+        capsys, "plot", "synthetic", tmp_path / "a", tmp_path / "b", "--common-objectives",
+        "--out", out,
+    )  # fmt: skip
+    assert status == 0, stderr
+    rows = [line for line in stdout.splitlines() if line.startswith("| ars |")]
+    assert rows and rows[0].startswith("| ars | 4 | 1 |"), stdout  # one objective, not 3
     assert "gibo[corrected]" in (out / "time.md").read_text()
     for name in ("within_model.png", "table.csv", "time.csv"):
         assert (out / name).stat().st_size > 0
 
 
-def test_plot_reports_a_missing_directory(tmp_path: Path) -> None:
-    done = subprocess.run(
-        [sys.executable, "-m", "simtune", "plot", "synthetic", str(tmp_path / "nope")],
-        capture_output=True,
-        text=True,
-    )
-    assert done.returncode == 1
-    assert "no such result directory" in done.stderr
+def test_plot_reports_a_missing_directory(tmp_path: Path, capsys) -> None:
+    status, _, stderr = simtune_main(capsys, "plot", "synthetic", tmp_path / "nope")
+    assert status == 1
+    assert "no such result directory" in stderr
 
 
-def test_bench_calibration_smoke_compares_variants_and_writes_the_report(tmp_path: Path) -> None:
+def test_bench_calibration_smoke_compares_variants_and_writes_the_report(
+    tmp_path: Path, capsys
+) -> None:
     command = [
-        sys.executable,
-        "-m",
-        "simtune",
         "bench",
         "calibration",
         "--out",
@@ -420,9 +416,10 @@ def test_bench_calibration_smoke_compares_variants_and_writes_the_report(tmp_pat
         "heuristic",
         "--no-progress",
     ]
-    done = subprocess.run(command, capture_output=True, text=True, check=True)
-    assert "| hci-gibo[corrected] | 4 |" in done.stdout
-    assert "| s-hci-gibo[corrected]{heuristic} | 4 |" in done.stdout
+    status, stdout, stderr = simtune_main(capsys, *command)
+    assert status == 0, stderr
+    assert "| hci-gibo[corrected] | 4 |" in stdout
+    assert "| s-hci-gibo[corrected]{heuristic} | 4 |" in stdout
     report = (tmp_path / "calibration.md").read_text()
     assert "Reliability bins" in report and "heuristic" in report
     assert (tmp_path / "reliability.png").stat().st_size > 0
@@ -431,13 +428,13 @@ def test_bench_calibration_smoke_compares_variants_and_writes_the_report(tmp_pat
     # the recorded true change of each step is f(θ + s) − f(θ) of the objective
     step = next(s for r in records for s in r["steps"] if s["norm"] > 0)
     assert set(step) >= {"committed", "probability", "change", "norm", "scale"}
-    rejected = subprocess.run(
-        [*command[:-4], "--variant", "bogus"], capture_output=True, text=True, check=False
-    )
-    assert rejected.returncode == 2 and "unknown variant 'bogus'" in rejected.stderr
+    status, _, stderr = simtune_main(capsys, *command[:-4], "--variant", "bogus")
+    assert status == 2 and "unknown variant 'bogus'" in stderr
 
 
-def test_estimate_projects_cpu_hours_from_measured_jobs_and_runs_nothing(tmp_path: Path) -> None:
+def test_estimate_projects_cpu_hours_from_measured_jobs_and_runs_nothing(
+    tmp_path: Path, capsys
+) -> None:
     measured = tmp_path / "measured"
     jobs = plan(["ars", "gibo"], [4], 2, [0], 10, conventions=["corrected"])
     run_sweep(run_job, jobs_with_paths(jobs, measured), workers=1, progress=False)
@@ -449,16 +446,17 @@ def test_estimate_projects_cpu_hours_from_measured_jobs_and_runs_nothing(tmp_pat
     before = sorted(p.name for p in measured.rglob("*"))
     # Twice the budget and 5 objectives, at d = 4 (measured) and d = 8 (not measured).
     command = [
-        sys.executable, "-m", "simtune", "bench", "synthetic", "--out", str(tmp_path / "new"),
+        "bench", "synthetic", "--out", str(tmp_path / "new"),
         "--dims", "4", "8", "--functions", "5", "--methods", "ars", "gibo", "--conventions",
         "corrected", "--budget", "20", "--estimate", "--times", str(measured), "--workers", "2",
     ]  # fmt: skip
-    done = subprocess.run(command, capture_output=True, text=True, check=True)
+    status, stdout, stderr = simtune_main(capsys, *command)
+    assert status == 0, stderr
     assert not (tmp_path / "new").exists(), "--estimate must not run anything"
     assert sorted(p.name for p in measured.rglob("*")) == before
     rows = {
         (cells[0], cells[1]): cells
-        for line in done.stdout.splitlines()
+        for line in stdout.splitlines()
         if line.startswith("| ") and not line.startswith("| method")
         for cells in [[c.strip() for c in line.strip("|").split("|")]]
     }
@@ -470,8 +468,8 @@ def test_estimate_projects_cpu_hours_from_measured_jobs_and_runs_nothing(tmp_pat
         assert float(shown) == pytest.approx(per_job, abs=0.006)
         assert float(hours) == pytest.approx(per_job * 5 / 3600, abs=0.006)
     total = sum(expected.values()) * 5 / 3600
-    assert f"total {total:.1f} CPU-hours for 10 jobs with a measurement" in done.stdout
-    assert "no measurement for 10 jobs: ars d=8, gibo[corrected] d=8" in done.stdout
+    assert f"total {total:.1f} CPU-hours for 10 jobs with a measurement" in stdout
+    assert "no measurement for 10 jobs: ars d=8, gibo[corrected] d=8" in stdout
 
 
 def test_estimate_reads_the_timing_tables_of_the_docs() -> None:

@@ -148,3 +148,27 @@ def without_timestamps(document: Any) -> Any:
 def assert_same_theta(actual: Any, expected: Any) -> None:
     """Bit-identical parameter vectors."""
     assert np.array_equal(np.asarray(actual), np.asarray(expected)), (actual, expected)
+
+
+class Ran:
+    """What `simtune_main` returns: the fields of a completed process that the tests read."""
+
+    def __init__(self, returncode: int, stdout: str, stderr: str) -> None:
+        self.returncode, self.stdout, self.stderr = returncode, stdout, stderr
+
+
+def simtune_main(capsys: Any, *args: str | Path) -> Ran:
+    """Run `simtune ARGS` in this process (`simtune.cli.main.main`), like `simtune_cli`.
+
+    For tests of parsing, refusals and messages; `simtune_cli` stays for what needs a process
+    of its own (one round trip per command family, signals, pipes, concurrent runners).
+    """
+    from simtune.cli.main import main
+
+    capsys.readouterr()  # start from empty output
+    try:
+        status = main([str(arg) for arg in args])
+    except SystemExit as exit:  # argparse: usage errors and --help
+        status = exit.code if isinstance(exit.code, int) else 1
+    captured = capsys.readouterr()
+    return Ran(status, captured.out, captured.err)

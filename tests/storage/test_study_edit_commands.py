@@ -19,6 +19,7 @@ from study_helpers import (
     evaluate,
     make_hci,
     simtune_cli,
+    simtune_main,
     stub_command,
     told,
     write_config,
@@ -36,7 +37,17 @@ def file_bytes(path: Path) -> tuple[bytes, bytes]:
     return path.read_bytes(), wal.read_bytes() if wal.exists() else b""
 
 
-def cli(*args, path):
+@pytest.fixture
+def cli(capsys):
+    """`simtune study ARGS --storage PATH` in this process (`run_cli` for a real process)."""
+
+    def run(*args, path):
+        return simtune_main(capsys, "study", *args, "--storage", path)
+
+    return run
+
+
+def run_cli(*args, path):
     return simtune_cli("study", *args, "--storage", path)
 
 
@@ -50,7 +61,7 @@ def store(tmp_path):
     return path
 
 
-def test_undo_takes_back_a_mistyped_value_and_keeps_it_in_the_log(store, tmp_path):
+def test_undo_takes_back_a_mistyped_value_and_keeps_it_in_the_log(store, tmp_path, cli):
     twin = tmp_path / "twin.sqlite3"
     with Study.create(twin, "t", make_hci(), budget=6) as study:
         drive(study, 3)
@@ -77,7 +88,7 @@ def test_undo_takes_back_a_mistyped_value_and_keeps_it_in_the_log(store, tmp_pat
     assert [(r["query_id"], r["value"]) for r in exported["retracted"]] == [(query.id, 83.0)]
 
 
-def test_undo_rescues_a_study_whose_last_value_breaks_replay(store):
+def test_undo_rescues_a_study_whose_last_value_breaks_replay(store, cli):
     connection = sqlite3.connect(store)
     with connection:  # what an older simtune accepted: a told 1e308
         connection.execute("UPDATE events SET value = 1e308 WHERE kind = 'tell' AND seq = 4")
@@ -102,7 +113,7 @@ def test_undo_in_one_process_is_seen_by_another(store):
         assert first.n_real == 2 and first.trial(1).value == 0.25
 
 
-def test_nothing_to_undo_is_refused_without_writing(store):
+def test_nothing_to_undo_is_refused_without_writing(store, cli):
     with Study.load(store, "other") as study:
         with pytest.raises(NothingToUndoError, match="no told value to undo"):
             study.undo()
@@ -112,7 +123,7 @@ def test_nothing_to_undo_is_refused_without_writing(store):
     assert file_bytes(store) == before
 
 
-def test_rename_and_its_refusals(store):
+def test_rename_and_its_refusals(store, cli):
     before = file_bytes(store)
     for args, message in [
         (["rename", "t", "other"], "a study named 'other' already exists"),
@@ -128,7 +139,7 @@ def test_rename_and_its_refusals(store):
         assert study.n_real == 2
 
 
-def test_set_budget_and_its_refusals(store):
+def test_set_budget_and_its_refusals(store, cli):
     before = file_bytes(store)
     for bad in ("-1", "ten", "1e3", str(2**64)):
         result = cli("set-budget", "t", bad, path=store)
@@ -141,7 +152,7 @@ def test_set_budget_and_its_refusals(store):
     assert stored_studies(store, "t")[0].budget is None
 
 
-def test_delete_needs_confirmation(store):
+def test_delete_needs_confirmation(store, cli):
     before = file_bytes(store)
     refused = cli("delete", "t", path=store)  # stdin is not a terminal here
     assert refused.returncode == 1 and "pass --yes" in refused.stderr
@@ -167,7 +178,7 @@ def test_edits_are_refused_while_a_runner_holds_the_study(store, args):
         )
     connection.close()
     before = to_json(stored_studies(store, "t")[0])
-    result = cli(*args, path=store)
+    result = run_cli(*args, path=store)  # a process of its own: the lease holds this PID
     assert result.returncode == 1
     assert f"is being run by PID {os.getpid()}" in result.stderr
     assert to_json(stored_studies(store, "t")[0]) == before
@@ -175,15 +186,15 @@ def test_edits_are_refused_while_a_runner_holds_the_study(store, args):
 
 def test_run_prints_a_line_when_each_evaluation_starts(tmp_path):
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 2)
-    assert cli("create", "t", "--config", config, path=path).returncode == 0
-    run = cli("run", "t", "--real-cmd", stub_command(), "--json", path=path)
+    assert run_cli("create", "t", "--config", config, path=path).returncode == 0
+    run = run_cli("run", "t", "--real-cmd", stub_command(), "--json", path=path)
     assert run.returncode == 0, run.stderr
     events = [json.loads(line) for line in run.stdout.splitlines()]
     assert [e["event"] for e in events] == ["start", "tell", "start", "tell", "summary"]
     assert [e["id"] for e in events[:4]] == [0, 0, 1, 1]
     assert all(e["seconds"] >= 0 for e in events if e["event"] == "tell")
-    assert cli("set-budget", "t", "3", path=path).returncode == 0
-    text = cli("run", "t", "--real-cmd", stub_command(), path=path)
+    assert run_cli("set-budget", "t", "3", path=path).returncode == 0
+    text = run_cli("run", "t", "--real-cmd", stub_command(), path=path)
     assert text.returncode == 0, text.stderr
     first, second = text.stdout.splitlines()[:2]
     assert first.startswith("query 2 real update") and "evaluating theta [" in first
@@ -213,7 +224,7 @@ def test_undo_also_retracts_the_query_asked_after_the_wrong_value(store, tmp_pat
 
 def test_run_shows_the_elapsed_time_on_a_terminal(tmp_path):
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 1)
-    assert cli("create", "t", "--config", config, path=path).returncode == 0
+    assert run_cli("create", "t", "--config", config, path=path).returncode == 0
     leader, follower = pty.openpty()
     try:
         process = subprocess.Popen(

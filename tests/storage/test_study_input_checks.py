@@ -9,7 +9,7 @@ import sys
 from pathlib import Path
 
 import pytest
-from study_helpers import cli_env, drive, make_hci, simtune_cli, write_config
+from study_helpers import cli_env, drive, make_hci, simtune_main, write_config
 
 from simtune.errors import ReplayError
 from simtune.storage import Study, StudyConfigError
@@ -22,20 +22,24 @@ def file_bytes(path: Path) -> tuple[bytes, bytes]:
 
 
 @pytest.fixture
-def asked(tmp_path):
+def cli(capsys):
+    """`simtune ARGS` in this process: these tests check refusals and messages."""
+    return lambda *args: simtune_main(capsys, *args)
+
+
+@pytest.fixture
+def asked(tmp_path, cli):
     """A CLI-created study with query 0 asked."""
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 3)
-    assert (
-        simtune_cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
-    )
-    assert simtune_cli("study", "ask", "t", "--storage", path).returncode == 0
+    assert cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
+    assert cli("study", "ask", "t", "--storage", path).returncode == 0
     return path
 
 
 @pytest.mark.parametrize("option", ["--budget", "--seed"])
-def test_a_huge_budget_or_seed_is_refused_cleanly_and_creates_no_store(tmp_path, option):
+def test_a_huge_budget_or_seed_is_refused_cleanly_and_creates_no_store(tmp_path, option, cli):
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 3)
-    created = simtune_cli(
+    created = cli(
         "study", "create", "t", "--storage", path, "--config", config, option, str(10**20)
     )
     assert created.returncode == 1
@@ -55,16 +59,16 @@ def test_a_huge_budget_or_seed_is_refused_cleanly_and_creates_no_store(tmp_path,
         (["0", "--failed", "   "], "--failed needs a reason"),
     ],
 )
-def test_sloppy_tell_input_is_refused_without_writing(asked, args, message):
+def test_sloppy_tell_input_is_refused_without_writing(asked, args, message, cli):
     before = file_bytes(asked)
-    told = simtune_cli("study", "tell", "t", *args, "--storage", asked)
+    told = cli("study", "tell", "t", *args, "--storage", asked)
     assert told.returncode == 1
     assert message in told.stderr
     assert file_bytes(asked) == before
 
 
-def test_plain_decimal_values_are_still_accepted(asked):
-    told = simtune_cli("study", "tell", "t", "0", "--value=-.5e-1", "--storage", asked)
+def test_plain_decimal_values_are_still_accepted(asked, cli):
+    told = cli("study", "tell", "t", "0", "--value=-.5e-1", "--storage", asked)
     assert told.returncode == 0, told.stderr
     assert "= -0.05" in told.stdout
 
@@ -78,7 +82,7 @@ def test_bounds_lists_must_have_one_entry_per_parameter(tmp_path):
     with pytest.raises(StudyConfigError, match=r"lower bound \[0.0\] has 1 entries but x0 has 2"):
         load_study_config(config)
     config.write_text(config.read_text().replace("[[0.0], [1.0]]", "[0.0, 1.0]"))
-    assert load_study_config(config).options["bounds"] == [0.0, 1.0]  # numbers still broadcast
+    assert load_study_config(config).config["bounds"] == [0.0, 1.0]  # numbers still broadcast
 
 
 def test_a_missing_setting_names_the_chosen_method(tmp_path):
@@ -94,14 +98,15 @@ def test_a_missing_setting_names_the_chosen_method(tmp_path):
     assert "__init__" not in message, message
 
 
-def test_a_device_is_not_blamed_on_the_disk():
-    status = simtune_cli("study", "status", "t", "--storage", "/dev/null")
+def test_a_device_is_not_blamed_on_the_disk(cli):
+    status = cli("study", "status", "t", "--storage", "/dev/null")
     assert status.returncode == 1
     assert "/dev/null is not a regular file" in status.stderr
     assert "disk" not in status.stderr
 
 
 def test_a_closed_pipe_ends_status_quietly(asked):
+    # A process of its own: the closed pipe is the process's standard output.
     process = subprocess.Popen(
         [sys.executable, "-m", "simtune", "study", "status", "t", "--storage", str(asked)],
         stdout=subprocess.PIPE,
@@ -134,7 +139,7 @@ def test_a_replay_error_is_one_short_line_that_does_not_blame_the_file(tmp_path)
 @pytest.mark.skipif(
     hasattr(os, "geteuid") and os.geteuid() == 0, reason="root ignores file permissions"
 )
-def test_a_study_in_a_read_only_folder_can_be_read(tmp_path):
+def test_a_study_in_a_read_only_folder_can_be_read(tmp_path, cli):
     folder = tmp_path / "archive"
     folder.mkdir()
     path = folder / "s.sqlite3"
@@ -144,9 +149,9 @@ def test_a_study_in_a_read_only_folder_can_be_read(tmp_path):
     folder.chmod(0o555)
     try:
         before = file_bytes(path)
-        status = simtune_cli("study", "status", "s", "--storage", path, "--json")
+        status = cli("study", "status", "s", "--storage", path, "--json")
         assert status.returncode == 0, status.stderr
-        told = simtune_cli("study", "tell", "s", "2", "0.5", "--storage", path)
+        told = cli("study", "tell", "s", "2", "0.5", "--storage", path)
         assert told.returncode == 1 and "opened read-only; nothing was written" in told.stderr
         assert file_bytes(path) == before
     finally:

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import pytest
-from study_helpers import drive, make_shci, simtune_cli, write_config
+from study_helpers import drive, make_shci, simtune_main, write_config
 
 from simtune.storage import Study
 from simtune.storage.export import update_table
@@ -39,13 +39,12 @@ def test_simulator_evaluations_appear_in_the_progress_plot(trials):
     assert line.get_label() == f"simulator ({n_sim})"
 
 
-def test_an_empty_study_gets_a_sensible_report(tmp_path):
+def test_an_empty_study_gets_a_sensible_report(tmp_path, capsys):
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 3)
-    assert (
-        simtune_cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
-    )
+    created = simtune_main(capsys, "study", "create", "t", "--storage", path, "--config", config)
+    assert created.returncode == 0
     out = tmp_path / "report"
-    report = simtune_cli("study", "report", "t", "--storage", path, "--out", out)
+    report = simtune_main(capsys, "study", "report", "t", "--storage", path, "--out", out)
     assert report.returncode == 0, report.stderr
     assert "Warning" not in report.stderr, report.stderr
     assert (out / "progress.png").stat().st_size > 0

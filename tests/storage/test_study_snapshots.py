@@ -14,7 +14,7 @@ import sqlite3
 from pathlib import Path
 
 import pytest
-from study_helpers import drive, make_hci, make_shci, simtune_cli, write_config
+from study_helpers import drive, make_hci, make_shci, simtune_main, write_config
 
 import simtune
 from simtune.storage import SCHEMA_VERSION, ReplayError, Study
@@ -185,17 +185,18 @@ def test_a_version_2_store_is_migrated_and_replayed_once(tmp_path):
     assert same_as_replay(path, "old").startswith("restored")
 
 
-def test_the_study_commands_and_verify(tmp_path):
+def test_the_study_commands_and_verify(tmp_path, capsys):
+    def cli(*args):
+        return simtune_main(capsys, "study", *args, "--storage", path)
+
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 6, "s-hci-gibo")
-    assert (
-        simtune_cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
-    )
+    assert cli("create", "t", "--config", config).returncode == 0
     with Study.load(path, "t") as study:
         drive(study, 6)
-    status = simtune_cli("study", "status", "t", "--storage", path)
+    status = cli("status", "t")
     assert status.returncode == 0, status.stderr
     assert "opened         restored from the snapshot at event" in status.stdout
-    verified = simtune_cli("study", "verify", "t", "--storage", path, "--json")
+    verified = cli("verify", "t", "--json")
     assert verified.returncode == 0, verified.stderr
     result = json.loads(verified.stdout)
     assert result["identical"] and result["used_snapshot"] and result["steps"] == 3
@@ -207,7 +208,7 @@ def test_the_study_commands_and_verify(tmp_path):
     state["own"]["model"]["alpha"][-1] += 0.5
     document, arrays = encode(state)
     rewrite(path, state=document, arrays=arrays, checksum=checksum(document, arrays))
-    verified = simtune_cli("study", "verify", "t", "--storage", path)
+    verified = cli("verify", "t")
     assert verified.returncode == 1
     assert "DIFFERENT" in verified.stdout and "/own/model/train_Y" in verified.stdout
 

@@ -19,6 +19,7 @@ from study_helpers import (
     make_hci,
     make_shci,
     simtune_cli,
+    simtune_main,
     stub_command,
     write_config,
 )
@@ -41,12 +42,13 @@ def file_bytes(path: Path) -> tuple[bytes, bytes]:
     return path.read_bytes(), wal.read_bytes() if wal.exists() else b""
 
 
-def test_the_1e308_sequence_is_rejected_without_touching_the_file(tmp_path):
+def test_the_1e308_sequence_is_rejected_without_touching_the_file(tmp_path, capsys):
+    def cli(*args):  # in this process: the test checks refusals and messages
+        return simtune_main(capsys, *args)
+
     path, config = tmp_path / "s.sqlite3", write_config(tmp_path, 5)
-    assert (
-        simtune_cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
-    )
-    assert simtune_cli("study", "ask", "t", "--storage", path).returncode == 0
+    assert cli("study", "create", "t", "--storage", path, "--config", config).returncode == 0
+    assert cli("study", "ask", "t", "--storage", path).returncode == 0
     for args in (
         ["0", "1e308"],
         ["0", "--value=-1e308"],
@@ -55,15 +57,15 @@ def test_the_1e308_sequence_is_rejected_without_touching_the_file(tmp_path):
         ["0", "0.5", "--theta", "[-1e101, 0.5]"],
     ):
         before = file_bytes(path)
-        rejected = simtune_cli("study", "tell", "t", *args, "--storage", path)
+        rejected = cli("study", "tell", "t", *args, "--storage", path)
         assert rejected.returncode == 1, (args, rejected.stdout)
         assert "Nothing was written" in rejected.stderr, rejected.stderr
         assert "accepted range" in rejected.stderr or "overflow" in rejected.stderr
         assert file_bytes(path) == before, args
     # The study still works: every later command succeeds.
-    assert simtune_cli("study", "tell", "t", "0", "0.5", "--storage", path).returncode == 0
+    assert cli("study", "tell", "t", "0", "0.5", "--storage", path).returncode == 0
     for action in ("status", "ask", "export"):
-        done = simtune_cli("study", action, "t", "--storage", path)
+        done = cli("study", action, "t", "--storage", path)
         assert done.returncode == 0, (action, done.stderr)
 
 
