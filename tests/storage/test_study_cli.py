@@ -302,6 +302,20 @@ def test_create_refuses_a_method_that_contradicts_the_file(tmp_path, capsys):
     assert not (tmp_path / "s.db").exists()
 
 
+def test_create_offers_the_registered_methods(tmp_path, capsys):
+    # The choices are the registry's names (simtune.optimizers.REGISTRY), listed in --help.
+    config = write_config(tmp_path, 2)
+    with pytest.raises(SystemExit) as exited:
+        main(["study", "create", "x", "--config", str(config), "--method", "bo"])
+    error = capsys.readouterr().err
+    assert exited.value.code == 2
+    assert "invalid choice: 'bo'" in error and all(m in error for m in simtune.METHODS)
+    with pytest.raises(SystemExit):
+        main(["study", "create", "--help"])
+    shown = "".join(capsys.readouterr().out.split())  # argparse wraps lines, even at "-"
+    assert ",".join(simtune.optimizers.METHOD_NAMES) in shown
+
+
 def _main(capsys, *args):
     """Run the CLI in-process; returns (status, stdout, stderr)."""
     status = main(["study", *map(str, args)])

@@ -69,7 +69,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         metavar="CONFIG.toml",
         help="[study] and [optimizer] tables; see examples/robot_study.toml",
     )
-    create.add_argument("--method", help="optimizer (overrides/must match [study] method)")
+    from simtune.optimizers import METHOD_NAMES  # the registry's names; no torch import
+
+    create.add_argument(
+        "--method",
+        choices=METHOD_NAMES,
+        metavar="METHOD",
+        help=f"optimizer, one of {', '.join(METHOD_NAMES)} (overrides/must match [study] method)",
+    )
     create.add_argument("--seed", type=int, help="override [study] seed")
     create.add_argument("--budget", type=int, help="override [study] budget")
 
