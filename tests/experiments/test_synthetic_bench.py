@@ -260,16 +260,11 @@ def test_a_result_of_another_configuration_is_refused_not_reused(tmp_path: Path)
         )
 
 
-def test_a_job_stores_the_canonical_generator_and_accepts_the_earlier_names() -> None:
+def test_a_job_stores_the_canonical_generator_and_reads_the_earlier_values() -> None:
     new = Job("ars", None, dim=4, index=0, seed=0, budget=4, generator="exact")
     assert Job("ars", None, 4, 0, 0, 4, "corrected") == new  # the earlier value, positionally
-    with pytest.warns(DeprecationWarning, match="mode= is deprecated") as caught:
-        old = Job("ars", None, dim=4, index=0, seed=0, budget=4, mode="corrected")
-    assert old == new and old.generator == "exact"
-    assert caught[0].filename == __file__  # the warning points at the caller
-    assert "mode" not in asdict(old) and asdict(old) == asdict(new)
-    with pytest.warns(DeprecationWarning, match="mode= is deprecated"):
-        planned = plan(["ars"], [4], 1, [0], 4, mode="corrected")
+    assert "mode" not in asdict(new)
+    planned = plan(["ars"], [4], 1, [0], 4, generator="corrected")
     assert planned == plan(["ars"], [4], 1, [0], 4, generator="exact")
     assert [replace(job, scale=1.0) for job in planned] == [new]  # plan sets the tuned scale
     assert plan(["ars"], [4], 1, [0], 4)[0].generator == "published"
@@ -297,7 +292,7 @@ def _as_written_before_the_rename(path: Path) -> None:
 
 
 def test_a_results_directory_written_with_the_mode_field_resumes_and_aggregates(
-    tmp_path: Path,
+    tmp_path: Path, capsys
 ) -> None:
     from simtune.experiments.calibration import calibration_table
     from simtune.experiments.synthetic import measured_times
@@ -321,15 +316,16 @@ def test_a_results_directory_written_with_the_mode_field_resumes_and_aggregates(
     # Without the mapping the earlier field reads as another configuration.
     with pytest.raises(ValueError, match=r"'generator': \(None, 'exact'\)"):
         run_sweep(run_job, jobs_with_paths(jobs, old), progress=False)
-    # The CLI resumes it under the new flag and under the hidden earlier one.
+    # The CLI resumes it (the earlier flag --mode is gone).
     base = [
         sys.executable, "-m", "simtune", "bench", "synthetic", "--out", str(old), "--dims", "4",
         "--functions", "2", "--methods", "ars", "gibo", "--conventions", "corrected",
         "--budget", "5", "--no-progress",
     ]  # fmt: skip
-    for flag in (["--generator", "exact"], ["--mode", "corrected"]):
-        done = subprocess.run([*base, *flag], capture_output=True, text=True, check=True)
-        assert json.loads(done.stdout.strip().splitlines()[-1])["skipped"] == 4, flag
+    done = subprocess.run([*base, "--generator", "exact"], capture_output=True, text=True)
+    assert json.loads(done.stdout.strip().splitlines()[-1])["skipped"] == 4, done.stderr
+    status, _, stderr = simtune_main(capsys, *base[3:], "--mode", "corrected")
+    assert status == 2 and "unrecognized arguments: --mode" in stderr
     assert {p: p.stat().st_mtime_ns for p in old.rglob("*.json")} == stamps
     # Aggregation reads the earlier records exactly as the new ones (exact generator: f_max is
     # raised to the best value any method reached on that objective).

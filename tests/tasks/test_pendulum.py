@@ -22,8 +22,6 @@ from simtune.tasks.pendulum import (
     PUBLISHED_SAFE_BOX,
     PUBLISHED_SEARCH_BOX,
     REALITY,
-    REFERENCE_SAFE_BOX,
-    REFERENCE_SEARCH_BOX,
     SAFE_BOX,
     SEARCH_BOX,
     SIMULATOR,
@@ -412,9 +410,6 @@ def test_search_box_contains_the_optima_of_both_worlds_and_they_are_stable() -> 
     assert np.all(SAFE_BOX[1] < upper)
     # The published DMP's safe box already holds near-perfect tracking, so it is searched as is.
     assert PUBLISHED_SEARCH_BOX is PUBLISHED_SAFE_BOX
-    # The earlier names of the published boxes are the same objects.
-    assert REFERENCE_SAFE_BOX is PUBLISHED_SAFE_BOX
-    assert REFERENCE_SEARCH_BOX is PUBLISHED_SEARCH_BOX
     noiseless = dataclasses.replace(REALITY, angle_noise_std=0.0)
     sim_optimum, sim_floor = _linear_program_optimum(SIMULATOR, 5.0)
     real_optimum, real_floor = _linear_program_optimum(noiseless, 5.0)

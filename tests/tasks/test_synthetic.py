@@ -23,7 +23,6 @@ from simtune.tasks.synthetic import (
     N_POINTS,
     NOISE_STD,
     PUBLISHED_SMOOTHING_NOISE,
-    REFERENCE_SMOOTHING_NOISE,
     SyntheticObjective,
     check_generator,
     lengthscale_bounds,
@@ -228,7 +227,6 @@ def test_published_smoothing_noise_is_gpytorchs_default() -> None:
     default_noise = gpytorch.likelihoods.GaussianLikelihood().noise.item()
     assert PUBLISHED_SMOOTHING_NOISE == pytest.approx(default_noise, rel=1e-6)
     assert PUBLISHED_SMOOTHING_NOISE == pytest.approx(0.6932, abs=1e-4)
-    assert REFERENCE_SMOOTHING_NOISE == PUBLISHED_SMOOTHING_NOISE  # its earlier name
 
 
 @pytest.mark.parametrize("key", ["published-4", "published-12", "exact-4", "exact-12"])
@@ -523,41 +521,35 @@ def test_arrays_are_read_only(objectives: dict[str, SyntheticObjective]) -> None
         objective.f_max = 1.0  # type: ignore[misc]
 
 
-# --- earlier names of the generator (mode=, "reference"/"corrected") -------------------------
+# --- the values "reference"/"corrected" of result files written before the rename --------
 
 
 @pytest.mark.parametrize(("old", "new"), [("reference", "published"), ("corrected", "exact")])
-def test_earlier_generator_names_give_bit_identical_objectives(old: str, new: str) -> None:
+def test_earlier_generator_values_give_bit_identical_objectives(old: str, new: str) -> None:
     assert check_generator(old) == new and check_generator(new) == new
     built = make_objective(4, 2, 3, generator=new)  # type: ignore[arg-type]
     by_old_value = make_objective(4, 2, 3, generator=old)  # type: ignore[arg-type]
-    with pytest.warns(DeprecationWarning, match="mode= is deprecated, use generator="):
-        by_old_keyword = make_objective(4, 2, 3, mode=old)  # type: ignore[arg-type]
-    with pytest.warns(DeprecationWarning, match="mode= is deprecated"):
-        batch = make_objectives(4, 3, 3, mode=old)  # type: ignore[arg-type]
+    batch = make_objectives(4, 3, 3, generator=old)  # type: ignore[arg-type]
     theta = uniform(20, 4)
-    for objective in (by_old_value, by_old_keyword, batch[2]):
-        assert objective.generator == new and objective.mode == new
+    for objective in (by_old_value, batch[2]):
+        assert objective.generator == new
         assert_identical(objective, built)
         np.testing.assert_array_equal(objective.f(theta), built.f(theta))
         np.testing.assert_array_equal(objective.sim(theta), built.sim(theta))
 
 
-def test_generator_and_mode_must_agree() -> None:
-    with pytest.warns(DeprecationWarning), pytest.raises(ValueError, match="disagree"):
-        make_objective(4, 0, 0, generator="published", mode="corrected")  # type: ignore[arg-type]
-    with pytest.warns(DeprecationWarning):  # the same generator under both names is fine
-        assert make_objective(4, 0, 0, generator="exact", mode="corrected").generator == "exact"
+def test_the_pre_release_keyword_mode_is_gone() -> None:
+    with pytest.raises(TypeError, match="mode"):
+        make_objective(4, 0, 0, mode="corrected")  # type: ignore[call-arg]
     with pytest.raises(ValueError, match=r"\('published', 'exact'\).*'reference' for 'published'"):
         check_generator("paper")
 
 
-def test_synthetic_task_factory_accepts_the_earlier_keyword_and_values() -> None:
+def test_synthetic_task_factory_accepts_the_earlier_values() -> None:
     from simtune.tasks.registry import make_task
 
     new = make_task("synthetic", dim=4, index=1, seed=2, generator="exact")
-    with pytest.warns(DeprecationWarning, match="mode= is deprecated"):
-        old = make_task("synthetic", dim=4, index=1, seed=2, mode="corrected")
+    old = make_task("synthetic", dim=4, index=1, seed=2, generator="corrected")
     assert old.objective.generator == new.objective.generator == "exact"
     theta = np.full(4, 0.4)
     assert [old.real(theta), old.sim(theta), old.score(theta)] == [

@@ -54,14 +54,6 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="objective generator: 'published' (the published generator, default) or 'exact' "
         "(each objective exactly its GP sample; docs/synthetic.md)",
     )
-    # The earlier name of --generator (with the earlier values reference/corrected).
-    parser.add_argument(
-        "--mode",
-        dest="generator",
-        choices=["published", "exact", "reference", "corrected"],
-        default=argparse.SUPPRESS,
-        help=argparse.SUPPRESS,
-    )
     parser.add_argument("--objective-seed", type=int, default=0, help="seed of the objectives")
     parser.add_argument("--workers", type=int, default=1, help="local worker processes")
     parser.add_argument(

@@ -32,7 +32,7 @@ in the reference convention and the "published" variant:
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import InitVar, asdict, dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -155,8 +155,7 @@ class Job:
     """One benchmark run.
 
     `generator` is the objective generator ("published" or "exact", stored canonical; the
-    earlier names "reference" and "corrected" are accepted). `mode` is its deprecated earlier
-    keyword (warns; not a field, so it is neither stored nor compared).
+    values "reference" and "corrected" of earlier result files are read as their new names).
     """
 
     method: str
@@ -171,15 +170,11 @@ class Job:
     #: Step and region sizes of the method: the published ones times `scale`
     #: (:func:`tuned_keywords`; :func:`plan` sets the tuned scale, :data:`TUNED`).
     scale: float = 1.0
-    mode: InitVar[str | None] = None
 
-    def __post_init__(self, mode: str | None) -> None:
-        from simtune.tasks.synthetic.objective import resolve_generator
+    def __post_init__(self) -> None:
+        from simtune.tasks.synthetic.objective import check_generator
 
-        # With `mode`, a generator left at its default counts as not given.
-        given = None if mode is not None and self.generator == "published" else self.generator
-        generator = resolve_generator(given, mode, "published", stacklevel=4)
-        object.__setattr__(self, "generator", generator)
+        object.__setattr__(self, "generator", check_generator(self.generator))
         if self.scale not in TUNING_SCALES:
             raise ValueError(f"scale must be one of {TUNING_SCALES}, got {self.scale!r}")
 
@@ -205,19 +200,17 @@ def plan(
     generator: str | None = None,
     objective_seed: int = 0,
     variant: str = "",
-    mode: str | None = None,
 ) -> list[Job]:
     """Every job of a sweep (the GIBO family once per convention).
 
-    `generator` is the objective generator, "published" (default) or "exact" (`mode`: its
-    deprecated earlier name, warns). `variant` (names of :data:`VARIANTS` joined by "+")
-    applies to the corrected HCI-GIBO and S-HCI-GIBO jobs, except "published" (the published
-    step and region sizes instead of the tuned ones, :data:`TUNED`), which applies to every job
-    but the reference convention's.
+    `generator` is the objective generator, "published" (default) or "exact". `variant` (names
+    of :data:`VARIANTS` joined by "+") applies to the corrected HCI-GIBO and S-HCI-GIBO jobs,
+    except "published" (the published step and region sizes instead of the tuned ones,
+    :data:`TUNED`), which applies to every job but the reference convention's.
     """
-    from simtune.tasks.synthetic.objective import resolve_generator
+    from simtune.tasks.synthetic.objective import check_generator
 
-    generator = resolve_generator(generator, mode, "published")
+    generator = check_generator("published" if generator is None else generator)
     variant_overrides(variant)
     unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown:

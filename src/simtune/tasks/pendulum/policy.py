@@ -33,8 +33,6 @@ __all__ = [
     "OMEGA",
     "PUBLISHED_SAFE_BOX",
     "PUBLISHED_SEARCH_BOX",
-    "REFERENCE_SAFE_BOX",
-    "REFERENCE_SEARCH_BOX",
     "SAFE_BOX",
     "SEARCH_BOX",
     "DmpForm",
@@ -101,11 +99,6 @@ PUBLISHED_SAFE_BOX: tuple[Array, Array] = _symmetric_box(0.18, 0.36)
 PUBLISHED_SEARCH_BOX: tuple[Array, Array] = PUBLISHED_SAFE_BOX
 """Search box of the published DMP: its safe box, which already contains near-perfect tracking
 (simulator optimum 0.079)."""
-
-REFERENCE_SAFE_BOX = PUBLISHED_SAFE_BOX
-"""Earlier name of :data:`PUBLISHED_SAFE_BOX`."""
-REFERENCE_SEARCH_BOX = PUBLISHED_SEARCH_BOX
-"""Earlier name of :data:`PUBLISHED_SEARCH_BOX`."""
 
 
 def time_grid() -> Array:

@@ -6,8 +6,8 @@ conditioned on a prior sample at 1000 Sobol points; its simulator adds an indepe
 GP "gap". ``generator="published"`` reproduces the published generator; ``generator="exact"``
 follows the paper's description: each objective is exactly its GP sample (a jitter instead of
 the published smoothing noise), with its own lengthscales, shared by its gap. docs/synthetic.md
-lists every difference. (The earlier keyword ``mode=`` and values ``"reference"`` /
-``"corrected"`` are still accepted.)
+lists every difference. (The values ``"reference"`` / ``"corrected"`` of result files
+written before the rename are read as their new names.)
 
 The package exports the public names (``__all__``) of its modules ``generation``,
 ``lengthscales`` and ``objective``.

@@ -39,7 +39,7 @@ from simtune.tasks.synthetic.objective import (
     OUTPUTSCALE,
     Generator,
     SyntheticObjective,
-    resolve_generator,
+    check_generator,
 )
 
 __all__ = [
@@ -47,7 +47,6 @@ __all__ = [
     "N_POINTS",
     "PRIOR_JITTER",
     "PUBLISHED_SMOOTHING_NOISE",
-    "REFERENCE_SMOOTHING_NOISE",
     "make_objective",
     "make_objectives",
     "sobol_points",
@@ -64,9 +63,6 @@ N_OPTIMIZER_STARTS: int = 15
 PUBLISHED_SMOOTHING_NOISE: float = math.log(2.0) + 1e-4
 """gpytorch's default likelihood noise ``softplus(0) + 1e-4 ≈ 0.6932``, left in by the published
 generator's posterior mean (docs/deviations.md Y1)."""
-
-REFERENCE_SMOOTHING_NOISE = PUBLISHED_SMOOTHING_NOISE
-"""Earlier name of :data:`PUBLISHED_SMOOTHING_NOISE`."""
 
 PRIOR_JITTER: float = 1e-6
 """Jitter added to ``K₁`` for the prior Cholesky (relative to the outputscale)."""
@@ -354,7 +350,6 @@ def make_objective(
     *,
     generator: Generator | None = None,
     two_source: bool = True,
-    mode: Generator | None = None,
 ) -> SyntheticObjective:
     """Build objective ``index`` of the ``(d, seed)`` family without building the others.
 
@@ -370,7 +365,6 @@ def make_objective(
             (each objective is exactly its GP sample); see docs/synthetic.md. The earlier
             names ``"reference"`` and ``"corrected"`` are accepted.
         two_source: Also generate the gap (the simulator). ``f`` does not depend on this flag.
-        mode: Deprecated earlier name of ``generator`` (warns).
 
     Returns:
         The objective.
@@ -379,7 +373,7 @@ def make_objective(
         TypeError: If ``d``, ``index`` or ``seed`` is not an integer.
         ValueError: If one is out of range or ``generator`` is unknown.
     """
-    chosen = resolve_generator(generator, mode, "published")
+    chosen = check_generator("published" if generator is None else generator)
     d = check_dimension(d)
     index = check_count(index, "index", 0)
     seed = check_count(seed, "seed", 0)
@@ -393,7 +387,6 @@ def make_objectives(
     *,
     generator: Generator | None = None,
     two_source: bool = True,
-    mode: Generator | None = None,
 ) -> list[SyntheticObjective]:
     """Build objectives ``0 .. n_functions − 1`` of the ``(d, seed)`` family.
 
@@ -403,7 +396,6 @@ def make_objectives(
         seed: Family seed, ``>= 0``.
         generator: ``"published"`` (the default) or ``"exact"``, as for :func:`make_objective`.
         two_source: Also generate the gaps (the simulators).
-        mode: Deprecated earlier name of ``generator`` (warns).
 
     Returns:
         The objectives, ``result[k].index == k``.
@@ -412,7 +404,7 @@ def make_objectives(
         TypeError: If ``d``, ``n_functions`` or ``seed`` is not an integer.
         ValueError: If one is out of range or ``generator`` is unknown.
     """
-    chosen = resolve_generator(generator, mode, "published")
+    chosen = check_generator("published" if generator is None else generator)
     d = check_dimension(d)
     n_functions = check_count(n_functions, "n_functions", 1)
     seed = check_count(seed, "seed", 0)

@@ -11,7 +11,6 @@ Notation (see :mod:`simtune.tasks.synthetic.kernel` for the kernel symbols):
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 from typing import Literal, get_args
 
@@ -32,21 +31,15 @@ __all__ = [
     "NOISE_STD",
     "OUTPUTSCALE",
     "Generator",
-    "Mode",
     "SourceName",
     "SyntheticObjective",
     "ThetaLike",
     "check_generator",
-    "check_mode",
 ]
 
 GENERATOR_ALIASES = GENERATOR_SWITCH.aliases
 """Earlier names of the ``generator`` switch (:mod:`simtune.tasks.switches`)."""
 check_generator = GENERATOR_SWITCH.check
-check_mode = check_generator
-"""Earlier name of :func:`check_generator`."""
-Mode = Generator
-"""Earlier name of :data:`Generator`."""
 SourceName = Literal["real", "sim"]
 ThetaLike = npt.ArrayLike | torch.Tensor
 
@@ -61,36 +54,6 @@ MEAN_SQUARE_POINTS: int = 4096
 
 GAP_OUTPUTSCALE: float = 0.2
 """Prior variance of the gap (20 % of ``f``'s; a gap std of about 0.447 a priori)."""
-
-
-def resolve_generator(
-    generator: object, mode: object | None, default: Generator, *, stacklevel: int = 3
-) -> Generator:
-    """The canonical generator of a call that takes ``generator=`` and the deprecated ``mode=``.
-
-    Args:
-        generator: The ``generator`` argument (``None`` when not given).
-        mode: The deprecated ``mode`` argument (``None`` when not given); warns when given.
-        default: The generator when neither is given.
-        stacklevel: Of the warning (3: the caller of the function that calls this one).
-
-    Raises:
-        ValueError: If both are given and differ, or the value is unknown.
-    """
-    if mode is None:
-        return check_generator(default if generator is None else generator)
-    warnings.warn(
-        "mode= is deprecated, use generator= ('published' or 'exact')",
-        DeprecationWarning,
-        stacklevel=stacklevel,
-    )
-    from_mode = check_generator(mode)
-    if generator is not None and check_generator(generator) != from_mode:
-        raise ValueError(
-            f"generator={generator!r} and the deprecated mode={mode!r} disagree; give generator "
-            "only"
-        )
-    return from_mode
 
 
 def _frozen(value: object, shape: tuple[int, ...], name: str) -> Array:
@@ -121,8 +84,7 @@ class SyntheticObjective:
         index: Index of the objective within its ``(d, seed)`` family.
         seed: Seed of the family.
         generator: ``"published"`` (the published generator) or ``"exact"`` (each objective is
-            exactly its GP sample); see docs/synthetic.md. Also readable as ``mode``, its
-            earlier name.
+            exactly its GP sample); see docs/synthetic.md.
         points: Support points ``X``, `N x d` (unscrambled Sobol, same for every index).
         lengthscales: ARD lengthscales of ``f``, `d`.
         prior_values: The GP prior sample ``y`` at ``X``, `N`.
@@ -211,11 +173,6 @@ class SyntheticObjective:
             set_(self, "_sim", (KernelExpansion(self.points, self.lengthscales, merged),))
         else:
             set_(self, "_sim", (f, gap))
-
-    @property
-    def mode(self) -> Generator:
-        """Earlier name of :attr:`generator`."""
-        return self.generator
 
     def mean_square(self, which: Literal["f", "gap"] = "f", n: int = MEAN_SQUARE_POINTS) -> float:
         """E[g(θ)²] for θ uniform in [0, 1]^d, g = ``f`` or the gap: the scale the generated

@@ -25,7 +25,6 @@ from simtune.tasks.synthetic.objective import (
     Generator,
     SyntheticObjective,
     check_generator,
-    resolve_generator,
 )
 
 
@@ -92,10 +91,9 @@ def make_task(
     seed: int = 0,
     generator: str | None = None,
     objective_seed: int = 0,
-    mode: str | None = None,
 ) -> SyntheticTask:
     """Objective `index` of dimension `dim` (from `generator`, "published" by default, or
-    "exact"; family seed `objective_seed`) with noise `seed`. `mode` is the deprecated earlier
-    name of `generator` (warns); the earlier values "reference" and "corrected" are accepted."""
-    chosen = resolve_generator(generator, mode, "published")
+    "exact"; family seed `objective_seed`) with noise `seed`. The values "reference" and
+    "corrected" of result files written before the rename are read as their new names."""
+    chosen = check_generator("published" if generator is None else generator)
     return SyntheticTask(cached_objective(dim, index, objective_seed, chosen), seed)
