@@ -40,7 +40,7 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
     ),
     "tests/optimizers/test_simulator_prior.py": (
         "test_a_run_repeats_exactly_and_estimates_the_robot_noise_from_pairs",
-        "test_the_simulator_noise_floor_is_a_setting_and_old_studies_keep_theirs",
+        "test_the_simulator_noise_floor_is_a_setting",
         "test_a_few_pairs_cannot_collapse_the_robot_noise",
         "test_an_offset_or_white_noise_leaves_the_lengthscales_and_delta_alone",
         "test_s_hci_gibo_narrows_on_a_robot_rougher_than_its_simulator",
@@ -61,9 +61,18 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
     "tests/storage/test_study_concurrency.py": None,
     "tests/storage/test_study_crash_safety.py": None,
     "tests/storage/test_study_run_safety.py": None,
-    "tests/storage/test_study_value_range.py": None,
-    "tests/storage/test_study_input_checks.py": None,
-    "tests/storage/test_study_edit_commands.py": None,
+    "tests/storage/test_study_value_range.py": (
+        "test_the_limits_themselves_are_safe",
+        "test_api_rejections_name_the_value_and_leave_file_and_object_unchanged",
+        "test_a_value_the_optimizer_itself_chokes_on_is_rolled_back",
+        "test_an_evaluator_printing_1e308_is_a_stored_failure_not_a_bricked_study",
+    ),
+    "tests/storage/test_study_input_checks.py": ("test_a_closed_pipe_ends_status_quietly",),
+    "tests/storage/test_study_edit_commands.py": (
+        "test_edits_are_refused_while_a_runner_holds_the_study",
+        "test_run_prints_a_line_when_each_evaluation_starts",
+        "test_run_shows_the_elapsed_time_on_a_terminal",
+    ),
     "tests/storage/test_study_simulator_prior.py": None,
     "tests/storage/test_study_snapshots.py": (
         "test_the_study_commands_and_verify",

@@ -244,6 +244,11 @@ def test_example_config_builds_the_documented_optimizer():
             "invalid settings for method 'gibo': lengthscale",
         ),
         (
+            "[study]\nmethod='minucb'\nbudget=3\nx0=[0.5]\n[optimizer]\nlengthscale=0.3\neta=0.2\n",
+            "unknown [optimizer] keys ['eta'] for method 'minucb' (eta: the step is to the best "
+            "confidence bound nearby, not along the gradient); allowed: ['lengthscale',",
+        ),
+        (
             "[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nspeed=1\n",
             "unknown [optimizer] keys ['speed'] for method 'ars'; allowed: ['nu', 'step_size',",
         ),
@@ -267,17 +272,16 @@ def test_invalid_study_configuration_is_explained(tmp_path, text, message):
         load_study_config(path).build()
 
 
-def test_the_optimizer_table_is_read_into_the_methods_config(tmp_path):
+def test_the_file_is_read_into_the_methods_config(tmp_path):
     path = write_config(tmp_path, 4, "s-hci-gibo")
     config = load_study_config(path)
-    assert type(config.settings) is simtune.SHCIGIBO.Config
-    assert config.settings.seed == SEED and config.settings.bounds == [BOUNDS[0], BOUNDS[1]]
+    assert config.config["seed"] == SEED and config.config["bounds"] == [BOUNDS[0], BOUNDS[1]]
     built = config.build()
-    assert built.settings == config.settings
-    assert built.config() == simtune.SHCIGIBO(**config.options).config()
+    assert type(built) is simtune.SHCIGIBO
+    assert built.config() == simtune.SHCIGIBO(**config.config).config()
     ars = tmp_path / "ars.toml"
     ars.write_text("[study]\nmethod='ars'\nbudget=3\nx0=[0.5]\n[optimizer]\nnu=0.1\n")
-    assert load_study_config(ars).settings == simtune.METHODS["ars"].Config(nu=0.1, seed=0)
+    assert load_study_config(ars).config == {"nu": 0.1, "x0": [0.5], "seed": 0}
     assert load_study_config(ars).build().config()["nu"] == 0.1
 
 
@@ -296,6 +300,20 @@ def test_create_refuses_a_method_that_contradicts_the_file(tmp_path, capsys):
     )
     assert status == 1 and "method is 'hci-gibo' but --method 'gibo'" in error
     assert not (tmp_path / "s.db").exists()
+
+
+def test_create_offers_the_registered_methods(tmp_path, capsys):
+    # The choices are the registry's names (simtune.optimizers.REGISTRY), listed in --help.
+    config = write_config(tmp_path, 2)
+    with pytest.raises(SystemExit) as exited:
+        main(["study", "create", "x", "--config", str(config), "--method", "bo"])
+    error = capsys.readouterr().err
+    assert exited.value.code == 2
+    assert "invalid choice: 'bo'" in error and all(m in error for m in simtune.METHODS)
+    with pytest.raises(SystemExit):
+        main(["study", "create", "--help"])
+    shown = "".join(capsys.readouterr().out.split())  # argparse wraps lines, even at "-"
+    assert ",".join(simtune.optimizers.METHOD_NAMES) in shown
 
 
 def _main(capsys, *args):

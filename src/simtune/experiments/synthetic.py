@@ -32,7 +32,7 @@ in the reference convention and the "published" variant:
 from __future__ import annotations
 
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import InitVar, asdict, dataclass
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -81,8 +81,8 @@ def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
     """The configuration keywords of `method` at tuning scale `scale` (1: the published ones).
 
     The scale multiplies the method's step and search-region sizes: ARS's step α and noise ν
-    (published 0.02 and 0.2·l(d)); GIBO's loop (GIBO family, MinUCB, LA-MinUCB) η and δ (0.25,
-    0.2; MinUCB and LA-MinUCB ignore η, their bound sets the step, so only δ moves them);
+    (published 0.02 and 0.2·l(d)); the GIBO family's η and δ (0.25, 0.2); MinUCB's and
+    LA-MinUCB's δ (0.2; they take no η, their bound sets the step);
     MPD δ and its walk step (0.2, 0.01); TuRBO-1's initial trust-region length (0.8; the
     largest length 1.6 rises with it); CRBO takes γ from :data:`CRBO_GAMMAS`. EI-BO and LES
     have no such setting (their acquisition ranges over the whole box): an empty dict.
@@ -93,8 +93,10 @@ def tuned_keywords(method: str, d: int, scale: float) -> dict[str, Any]:
         raise ValueError(f"scale must be one of {TUNING_SCALES}, got {scale!r}")
     if method == "ars":
         return {"nu": 0.2 * scale * mean_lengthscale(d), "step_size": 0.02 * scale}
-    if method in ("gibo", "hci-gibo", "s-hci-gibo", "minucb", "la-minucb"):
+    if method in ("gibo", "hci-gibo", "s-hci-gibo"):
         return {"eta": 0.25 * scale, "delta": 0.2 * scale}
+    if method in ("minucb", "la-minucb"):
+        return {"delta": 0.2 * scale}
     if method == "mpd":
         return {"delta": 0.2 * scale, "walk_step": 0.01 * scale}
     if method == "turbo":
@@ -153,8 +155,7 @@ class Job:
     """One benchmark run.
 
     `generator` is the objective generator ("published" or "exact", stored canonical; the
-    earlier names "reference" and "corrected" are accepted). `mode` is its deprecated earlier
-    keyword (warns; not a field, so it is neither stored nor compared).
+    values "reference" and "corrected" of earlier result files are read as their new names).
     """
 
     method: str
@@ -169,15 +170,11 @@ class Job:
     #: Step and region sizes of the method: the published ones times `scale`
     #: (:func:`tuned_keywords`; :func:`plan` sets the tuned scale, :data:`TUNED`).
     scale: float = 1.0
-    mode: InitVar[str | None] = None
 
-    def __post_init__(self, mode: str | None) -> None:
-        from simtune.tasks.synthetic.objective import resolve_generator
+    def __post_init__(self) -> None:
+        from simtune.tasks.synthetic.objective import check_generator
 
-        # With `mode`, a generator left at its default counts as not given.
-        given = None if mode is not None and self.generator == "published" else self.generator
-        generator = resolve_generator(given, mode, "published", stacklevel=4)
-        object.__setattr__(self, "generator", generator)
+        object.__setattr__(self, "generator", check_generator(self.generator))
         if self.scale not in TUNING_SCALES:
             raise ValueError(f"scale must be one of {TUNING_SCALES}, got {self.scale!r}")
 
@@ -203,19 +200,17 @@ def plan(
     generator: str | None = None,
     objective_seed: int = 0,
     variant: str = "",
-    mode: str | None = None,
 ) -> list[Job]:
     """Every job of a sweep (the GIBO family once per convention).
 
-    `generator` is the objective generator, "published" (default) or "exact" (`mode`: its
-    deprecated earlier name, warns). `variant` (names of :data:`VARIANTS` joined by "+")
-    applies to the corrected HCI-GIBO and S-HCI-GIBO jobs, except "published" (the published
-    step and region sizes instead of the tuned ones, :data:`TUNED`), which applies to every job
-    but the reference convention's.
+    `generator` is the objective generator, "published" (default) or "exact". `variant` (names
+    of :data:`VARIANTS` joined by "+") applies to the corrected HCI-GIBO and S-HCI-GIBO jobs,
+    except "published" (the published step and region sizes instead of the tuned ones,
+    :data:`TUNED`), which applies to every job but the reference convention's.
     """
-    from simtune.tasks.synthetic.objective import resolve_generator
+    from simtune.tasks.synthetic.objective import check_generator
 
-    generator = resolve_generator(generator, mode, "published")
+    generator = check_generator("published" if generator is None else generator)
     variant_overrides(variant)
     unknown = [m for m in methods if m not in ALL_METHODS]
     if unknown:

@@ -20,8 +20,7 @@ Compute. Both bounds are maximized by multi-start L-BFGS-B; with `gradient="clos
 (default) each L-BFGS-B evaluation uses the bound's closed-form numpy value and gradient
 (`LowerBound.value_and_grad`, `LookAheadBound.value_and_grad` in
 :mod:`simtune.acquisition.confidence`), with `gradient="autograd"` a torch forward and
-`torch.autograd.grad` (simtune before this option; a stored study without the `gradient` key
-replays with it). The two are the same function and gradient to rounding, but the bounds are
+`torch.autograd.grad`. The two are the same function and gradient to rounding, but the bounds are
 flat near their maxima, so L-BFGS-B's stopping point moves with the last bits of the gradient:
 the queries of the two paths agree to about 1e-9-1e-3, not bit for bit.
 """
@@ -30,7 +29,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 from dataclasses import dataclass
-from typing import Any, ClassVar, Self
+from typing import Any, ClassVar
 
 import numpy as np
 import torch
@@ -38,19 +37,23 @@ import torch
 from simtune.acquisition.confidence import LookAheadBound, LowerBound, lower_bound
 from simtune.acquisition.optimize import Acquisition
 from simtune.models.kernels import as_float64
-from simtune.optimizers.base import OptimizerConfig
+from simtune.optimizers.base import OptimizerConfig, unused
 from simtune.optimizers.gibo import GIBO, Candidate, GIBOConfig, UpdateRecord
 
 #: How L-BFGS-B gets the bounds' gradients (the `gradient` argument).
 GRADIENTS = ("closed-form", "autograd")
+_STEP_IS_THE_BOUND = "the step is to the best confidence bound nearby, not along the gradient"
 
 
 @dataclass(frozen=True, kw_only=True)
 class MinUCBConfig(GIBOConfig):
-    """The keyword arguments of :class:`MinUCB` (see there): GIBO's and the bound's weight."""
+    """The keyword arguments of :class:`MinUCB` (see there): GIBO's but the step's, and the
+    bound's weight."""
 
     optimizer: ClassVar[str] = "MinUCB"
 
+    eta: float | Mapping[int, float] = unused(0.25, _STEP_IS_THE_BOUND)
+    normalize_step: bool = unused(True, _STEP_IS_THE_BOUND)
     beta: float = 1.0
     gradient: str = "closed-form"
 
@@ -72,30 +75,24 @@ class LAMinUCBConfig(MinUCBConfig):
 class MinUCB(GIBO):
     """MinUCB, ask/tell: GIBO's queries, then a step to the best confidence bound nearby.
 
-    Takes every `GIBO` argument (`eta` and `normalize_step` are unused: the bound sets the
-    step) plus:
+    Takes every `GIBO` argument but `eta` and `normalize_step` (the bound sets the step; they
+    are refused) plus:
 
     Args:
         beta: confidence weight β of μ − βσ (default 1).
         gradient: "closed-form" (default): L-BFGS-B on the bound's closed-form value and
-            gradient; "autograd": on a torch forward and autograd (simtune before this option;
-            the same function to rounding, several times slower; see the module docstring).
+            gradient; "autograd": on a torch forward and autograd (the same function to
+            rounding, several times slower; see the module docstring).
     """
 
     method = "minucb"
     Config = MinUCBConfig
-    settings: MinUCBConfig
+    _config: MinUCBConfig
 
     def _start(self, x0: Any, config: OptimizerConfig) -> None:
         super()._start(x0, config)
-        self.beta = float(self.settings.beta)
-        self.gradient = self.settings.gradient
-
-    @classmethod
-    def from_config(cls, config: Mapping[str, Any]) -> Self:
-        """A fresh optimizer from `config()` output; a configuration stored before the
-        `gradient` argument existed was recorded with autograd, so old studies replay."""
-        return super().from_config({"gradient": "autograd", **dict(config)})
+        self.beta = float(self._config.beta)
+        self.gradient = self._config.gradient
 
     def _acquired(self, bound: LowerBound | LookAheadBound) -> Acquisition:
         """`bound` as `maximize` should see it: with its closed-form gradient, or (autograd)

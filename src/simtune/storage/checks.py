@@ -15,6 +15,7 @@ from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import QuerySource, Source, SourceLike, call_source, check_value
 from simtune.storage.errors import ConfigMismatchError
 from simtune.storage.records import StudyHeader, dumps
+from simtune.storage.versions import readable_config
 
 _NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.:/+@=-]{0,199}")
 
@@ -65,20 +66,20 @@ def normalized(value: Any, what: str) -> Any:
 def describe(optimizer: Optimizer) -> tuple[str, dict[str, Any]]:
     """(method, JSON configuration) of an optimizer a study can store and rebuild exactly."""
     cls = type(optimizer)
-    from simtune.optimizers import METHODS  # the registry imports torch: only here
+    from simtune.optimizers import METHODS, make_optimizer  # torch: only here
 
     if METHODS.get(cls.method) is not cls:
         raise ValueError(
             f"{cls.__name__} is not a registered optimizer (simtune.optimizers.METHODS has "
-            f"{sorted(METHODS)}); a study rebuilds its optimizer by method name"
+            f"{list(METHODS)}); a study rebuilds its optimizer by method name"
         )
     config = normalized(optimizer.config(), f"the configuration of {cls.__name__}")
-    rebuilt = normalized(cls.from_config(config).config(), "the rebuilt configuration")
+    rebuilt = normalized(make_optimizer(cls.method, **config).config(), "the rebuilt configuration")
     if rebuilt != config:
         keys = sorted(key for key in config if rebuilt.get(key) != config[key])
         raise ValueError(
-            f"{cls.__name__}.from_config(config()) does not reproduce its configuration "
-            f"(differs in {keys}), so the study could not be resumed exactly"
+            f"make_optimizer({cls.method!r}, **config()) does not reproduce the configuration "
+            f"of {cls.__name__} (differs in {keys}), so the study could not be resumed exactly"
         )
     return cls.method, config
 
@@ -93,7 +94,9 @@ def check_fresh(optimizer: Optimizer) -> None:
 
 
 def check_matches(header: StudyHeader, optimizer: Optimizer, path: Path) -> None:
-    """Refuse to resume a study with an optimizer of another method or configuration."""
+    """Refuse to resume a study with an optimizer of another method or configuration, or one
+    written by a simtune this one does not continue (:mod:`simtune.storage.versions`)."""
+    readable_config(header)
     cls = type(optimizer)
     if cls.method != header.method:
         raise ConfigMismatchError(

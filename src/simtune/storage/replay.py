@@ -23,6 +23,7 @@ from simtune.errors import ReplayError, SimtuneError
 from simtune.optimizers.base import Optimizer, Query
 from simtune.storage.errors import CorruptStoreError
 from simtune.storage.records import EVENT_KINDS, Event, StudyHeader
+from simtune.storage.versions import readable_config
 
 logger = logging.getLogger(__name__)
 
@@ -44,17 +45,23 @@ def installed_versions() -> dict[str, str]:
 
 
 def rebuild_optimizer(header: StudyHeader) -> Optimizer:
-    """A fresh optimizer from the stored method, configuration and seed."""
-    from simtune.optimizers import METHODS  # the registry imports torch: only here
+    """A fresh optimizer from the stored method, configuration and seed.
 
-    cls = METHODS.get(header.method)
-    if cls is None:
+    Raises:
+        ReplayError: the study was written by a simtune this one does not continue
+            (:mod:`simtune.storage.versions`), or its method or configuration is not one this
+            simtune builds.
+    """
+    from simtune.optimizers import METHOD_NAMES, make_optimizer  # torch: only when called
+
+    config = readable_config(header)
+    if header.method not in METHOD_NAMES:
         raise ReplayError(
             f"study {header.name!r} uses method {header.method!r}, which this simtune does not "
-            f"provide ({sorted(METHODS)}). {versions_note(header)}"
+            f"provide ({list(METHOD_NAMES)}). {versions_note(header)}"
         )
     try:
-        return cls.from_config(header.config)
+        return make_optimizer(header.method, **config)
     except (TypeError, ValueError) as error:
         raise ReplayError(
             f"cannot rebuild the optimizer of study {header.name!r} from its stored "
