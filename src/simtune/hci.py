@@ -250,7 +250,8 @@ class CommitmentRule:
         Args:
             model: a :class:`~simtune.models.gp.MultiSourceDerivativeGP` (its target is f).
             theta: `d` current point.
-            mean, cov: the gradient posterior at `theta` (Lemma-1 rules).
+            mean: the gradient posterior's mean at `theta` (Lemma-1 rules).
+            cov: its covariance.
             steps: `m x d` candidate steps.
             hyper: for rule "marginal", the
                 :class:`~simtune.models.hyperposterior.HyperPosterior` of the model's data.

@@ -41,13 +41,17 @@ class AskTell(Protocol):
     """
 
     @property
-    def theta(self) -> np.ndarray: ...
+    def theta(self) -> np.ndarray:
+        """The current recommendation."""
 
-    def ask(self) -> Query: ...
+    def ask(self) -> Query:
+        """The next query."""
 
-    def tell(self, query: Query | int, value: float, *, theta: Any = None) -> object: ...
+    def tell(self, query: Query | int, value: float, *, theta: Any = None) -> object:
+        """Report a query's value."""
 
-    def fail(self, query: Query | int, reason: str = "") -> object: ...
+    def fail(self, query: Query | int, reason: str = "") -> object:
+        """Report that a query's rollout failed."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -56,6 +56,7 @@ class LowerBound:
         self._cross = TargetCross(model)
 
     def __call__(self, candidates: Tensor) -> Tensor:
+        """The acquisition at each candidate (`n x d` -> `n`)."""
         return lower_bound(self.model, candidates, self.beta)
 
     def value_and_grad(self, candidates: Any) -> tuple[np.ndarray, np.ndarray]:
@@ -90,6 +91,7 @@ class LookAheadBound:
         self._cross = TargetCross(model)
 
     def __call__(self, pairs: Tensor) -> Tensor:
+        """The acquisition at each (query, point) pair (`n x 2d` -> `n`)."""
         model = self.model
         d = model.dim
         pairs = _as_candidates(pairs, 2 * d)

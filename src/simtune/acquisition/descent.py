@@ -85,6 +85,7 @@ class ExpectedAscent:
         self.current = float(self._mean.square().sum())
 
     def __call__(self, candidates: Tensor, source: int | None = None) -> Tensor:
+        """The acquisition of each candidate on `source` (`n x d` -> `n`)."""
         cross, denominator = self.information.cross_covariance(candidates, source)
         a = cross / denominator.sqrt()[:, None]  # m x d
         b = torch.linalg.solve_triangular(self._factor, a.T, upper=False).T

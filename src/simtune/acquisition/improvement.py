@@ -75,6 +75,7 @@ class ClosedFormLogEI:
         self._cross = TargetCross(model)
 
     def __call__(self, x: Tensor) -> Tensor:
+        """log EI at each candidate (`n x d` -> `n`)."""
         return log_expected_improvement(self.model, x, self.best_f)
 
     def value_and_grad(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -94,6 +94,7 @@ class Prior:
 
     @property
     def dim(self) -> int:
+        """The dimension of the fitted space."""
         return int(self.lengthscale.shape[0])
 
     @property

@@ -104,6 +104,7 @@ class ARS(Optimizer):
 
     @property
     def theta(self) -> np.ndarray:
+        """The current policy (a copy)."""
         return self._theta.copy()
 
     def _routine(self) -> Routine:

@@ -107,6 +107,7 @@ class CRBO(GPBaseline):
 
     @property
     def theta(self) -> np.ndarray:
+        """The recommendation: the best posterior-mean point among the data."""
         return self._best_mean_point()
 
     @property

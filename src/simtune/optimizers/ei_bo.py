@@ -99,6 +99,7 @@ class EIBO(GPBaseline):
 
     @property
     def theta(self) -> np.ndarray:
+        """The recommendation: the best posterior-mean point among the data."""
         return self._best_mean_point()
 
     def _next_point(self) -> np.ndarray:

@@ -171,40 +171,8 @@ class GIBOConfig(OptimizerConfig):
         check_seed(self.seed)
         if self.convention not in CONVENTIONS:
             raise ValueError(f"convention must be one of {CONVENTIONS}, got {self.convention!r}")
-        if self.hyperparameters not in ("fixed", "map", "simulator"):
-            raise ValueError(
-                "hyperparameters must be one of ('fixed', 'map', 'simulator'), "
-                f"got {self.hyperparameters!r}"
-            )
-        from_sim = self.hyperparameters == "simulator"
-        if self.mean_from_first and from_sim:
-            raise ValueError(
-                "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
-            )
-        if isinstance(self.mean, str) and self.mean not in ("first", "gls"):
-            raise ValueError(f"mean must be a number, 'first' or 'gls', got {self.mean!r}")
-        if from_sim:
-            if self.prior_design is not None and int(self.prior_design) < 2:
-                raise ValueError(f"prior_design must be at least 2, got {self.prior_design}")
-        elif self.lengthscale is None:
-            raise TypeError(
-                f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
-                "fit it from the simulator)"
-            )
-        elif self.prior_design is not None or self.prior_radius is not None:
-            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
-        if self.mean_sd is not None and not (
-            math.isfinite(float(self.mean_sd)) and float(self.mean_sd) >= 0
-        ):
-            raise ValueError(
-                f"mean_sd must be a finite width >= 0 (mean='gls' for a flat prior), "
-                f"got {self.mean_sd!r}"
-            )
-        if self.mean_sd is not None and isinstance(self.mean, str) and self.mean == "gls":
-            raise ValueError("mean='gls' is a flat prior on the mean; it takes no mean_sd")
-        if self.mean is not None and not isinstance(self.mean, str):
-            if not math.isfinite(float(self.mean)):
-                raise ValueError(f"mean must be finite, got {self.mean!r}")
+        self._check_hyperparameters()
+        self._check_mean()
         self.resolved_hyperprior()
         if self.delta is not None and not (math.isfinite(self.delta) and self.delta > 0):
             raise ValueError(f"delta must be a positive finite half-width, got {self.delta}")
@@ -218,13 +186,53 @@ class GIBOConfig(OptimizerConfig):
             raise ValueError(f"max_queries_per_step must be >= 1, got {self.max_queries_per_step}")
         if self.window not in ("auto", None) and int(self.window) < 1:
             raise ValueError(f"window must be a positive integer or None, got {self.window!r}")
-        if from_sim and self.hyperpriors is not None:
+        if self.hyperparameters == "simulator" and self.hyperpriors is not None:
             raise ValueError("hyperpriors apply to hyperparameters='map' only")
         if not self.incumbent_evaluated and self.convention == "reference":
             raise ValueError(
                 "convention='reference' evaluates theta* at every update (the published code); "
                 "evaluate_incumbent=False needs convention='corrected'"
             )
+
+    def _check_hyperparameters(self) -> None:
+        """`hyperparameters` and what it needs or excludes (lengthscale, the prior design)."""
+        if self.hyperparameters not in ("fixed", "map", "simulator"):
+            raise ValueError(
+                "hyperparameters must be one of ('fixed', 'map', 'simulator'), "
+                f"got {self.hyperparameters!r}"
+            )
+        from_sim = self.hyperparameters == "simulator"
+        if self.mean_from_first and from_sim:
+            raise ValueError(
+                "mean='first' and hyperparameters='simulator' both set the prior mean; give one"
+            )
+        if from_sim:
+            if self.prior_design is not None and int(self.prior_design) < 2:
+                raise ValueError(f"prior_design must be at least 2, got {self.prior_design}")
+        elif self.lengthscale is None:
+            raise TypeError(
+                f"{self.optimizer} needs lengthscale (or hyperparameters='simulator' to "
+                "fit it from the simulator)"
+            )
+        elif self.prior_design is not None or self.prior_radius is not None:
+            raise ValueError("prior_design and prior_radius need hyperparameters='simulator'")
+
+    def _check_mean(self) -> None:
+        """`mean` (a number, "first" or "gls") and its prior width `mean_sd`."""
+        if isinstance(self.mean, str) and self.mean not in ("first", "gls"):
+            raise ValueError(f"mean must be a number, 'first' or 'gls', got {self.mean!r}")
+        if self.mean_sd is not None and not (
+            math.isfinite(float(self.mean_sd)) and float(self.mean_sd) >= 0
+        ):
+            raise ValueError(
+                f"mean_sd must be a finite width >= 0 (mean='gls' for a flat prior), "
+                f"got {self.mean_sd!r}"
+            )
+        if self.mean_sd is not None and isinstance(self.mean, str) and self.mean == "gls":
+            raise ValueError("mean='gls' is a flat prior on the mean; it takes no mean_sd")
+        if self.mean is not None and not isinstance(self.mean, str):
+            if not math.isfinite(float(self.mean)):
+                raise ValueError(f"mean must be finite, got {self.mean!r}")
 
     @property
     def mean_from_first(self) -> bool:
@@ -303,6 +311,7 @@ class HCIGIBOConfig(GIBOConfig):
 
     @property
     def incumbent_evaluated(self) -> bool:
+        """Whether an update evaluates θ* on the robot."""
         # Algorithms 1 and 2 evaluate no θ* (docs/deviations.md H10); the published code does.
         if self.evaluate_incumbent is None:
             return self._reference
@@ -318,6 +327,7 @@ class HCIGIBOConfig(GIBOConfig):
 
     @property
     def resolved_mean_sd(self) -> float:
+        """`mean_sd` with its default (the prior width of the level in units of σ_f)."""
         # A mean not stated (0, or the simulator fit's) is a prior centre with width σ_f for
         # the commitment's methods (docs/deviations.md H12); a stated mean is known exactly,
         # and the reference convention keeps the published fixed zero mean.
@@ -532,6 +542,7 @@ class GIBO(Optimizer):
     # ------------------------------------------------------------------ state
     @property
     def theta(self) -> np.ndarray:
+        """The current policy θ* (a copy)."""
         return self._theta.copy()
 
     @property

@@ -171,6 +171,7 @@ class LES(GPBaseline):
 
     @property
     def theta(self) -> np.ndarray:
+        """The recommendation: the best posterior-mean point among the data."""
         return self._best_mean_point()
 
     def _library_arguments(self, incumbent: torch.Tensor, lower: Any, upper: Any) -> dict:

@@ -231,6 +231,7 @@ class SHCIGIBO(HCIGIBO):
     # assignment, in GIBO's `_setup_prior`, runs only without simulators, never here).
     @property
     def simulator_names(self) -> tuple[str, ...]:  # type: ignore[override]  # read-only, see above
+        """The simulators' names, cheapest first."""
         return tuple(self._config.priors)
 
     @property
@@ -263,6 +264,7 @@ class SHCIGIBO(HCIGIBO):
 
     @property
     def source_names(self) -> list[str]:
+        """The sources' names: the robot, then the simulators."""
         return ["real", *self.simulator_names]
 
     def _source_plan(self) -> list[int]:
