@@ -61,3 +61,20 @@ def test_tune_ars_prints_its_grid_and_the_effort() -> None:
     out = _run("benchmarks/tune_ars.py", "--dims", "4", "--functions", "1", "--budget", "6")
     assert "25 configurations x 1 held-out objectives (objective seed 1) x 6 evaluations" in out
     assert re.search(r"4: \(\d\.\d+, \d\.\d+\),", out)
+
+
+def test_the_sim_to_real_rule_benchmark_runs_caches_and_tabulates(tmp_path: Path) -> None:
+    """benchmarks/sim_to_real_rule.py on a tiny budget: one JSON per run with the gains, the
+    simulator queries and their stop reasons; a second invocation reads the cache."""
+    script = "benchmarks/sim_to_real_rule.py"
+    args = ["--out", str(tmp_path), "--dims", "3", "--functions", "0", "--budget", "4"]
+    out = _run(script, *args, "--variants", "hci", "beta=1", "price=0.1", "--workers", "2")
+    files = sorted(p.name for p in tmp_path.glob("*.json"))
+    assert files == ["beta=1-d3-f0.json", "hci-d3-f0.json", "price=0.1-d3-f0.json"]
+    price = json.loads((tmp_path / "price=0.1-d3-f0.json").read_text())
+    assert len(price["values"]) == 5 and price["n_sim"][-1] > 0
+    assert set(price["stops"]) <= {"sim-to-real", "cap", "committed"}
+    assert "| 3 | price=0.1 | 1 |" in out and "| 3 | hci | 1 |" in out
+    mtimes = {p: p.stat().st_mtime_ns for p in tmp_path.glob("*.json")}
+    assert _run(script, *args, "--variants", "hci", "beta=1", "price=0.1") == out
+    assert {p: p.stat().st_mtime_ns for p in tmp_path.glob("*.json")} == mtimes

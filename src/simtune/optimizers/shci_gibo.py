@@ -19,9 +19,11 @@ reduction of the trace of the robot gradient's covariance Σ' that the query wou
                 information per cost). Both gains are traces of the same Σ', so the rule has no
                 scale: it does not change with d, the lengthscales or σ_f², which an absolute
                 threshold does (at d = 52 the default β = 1 rejects every simulator candidate).
-                It is not the default yet: it costs one more acquisition search per simulator
-                query, and at d = 20 its many simulator queries cost 24x the decision time for
-                no measured gain (docs/synthetic-results.md, "The SimToReal price rule").
+                At d = 52 (sim_price = 0.1, two held-out exact-GP objectives) it gained after
+                10 robot evaluations about twice what β = 1 gains after 50; it is not the
+                default: one more acquisition search per simulator query and ~600 simulator
+                queries cost 57x the optimizer time, and at d = 20 it bought nothing
+                (docs/synthetic-results.md, "The SimToReal price rule").
     reference:  GI(x) − GI(previous candidate) ≥ β/d keeps simulating (the published code: the
                 signed difference of consecutive cumulative values, with GI(previous) = 0 for the
                 first candidate of an update, and of each further simulator)
