@@ -162,7 +162,8 @@ def test_edits_are_refused_while_a_runner_holds_the_study(store, args):
     connection = sqlite3.connect(store)
     with connection:
         connection.execute(
-            "INSERT INTO leases VALUES (1, 'runner', ?, ?, 'now', ?, NULL)",
+            "INSERT INTO leases (study_id, owner, pid, host, acquired_at, heartbeat) "
+            "VALUES (1, 'runner', ?, ?, 'now', ?)",
             (os.getpid(), socket.gethostname(), time.time()),
         )
     connection.close()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import ctypes
+import logging
 import math
 import os
 import sqlite3
@@ -307,3 +308,26 @@ def _drop_root_file_powers():
     for capability in (1, 2, 3):
         if libc.prctl(pr_capbset_drop, capability, 0, 0, 0) != 0:
             raise OSError(ctypes.get_errno(), "prctl(PR_CAPBSET_DROP) failed")
+
+
+@pytest.mark.parametrize("recorded", [1, 2, 3])
+def test_a_lowered_schema_version_is_repaired_with_a_warning(store, recorded, caplog):
+    """Issue 29: a file whose recorded schema_version was lowered failed every command with
+    "table snapshots already exists"; the migration now skips what the file already has."""
+    with Study.load(store, "s") as study:
+        before = study.to_records()
+    connection = sqlite3.connect(store)
+    with connection:
+        connection.execute(
+            "UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(recorded),)
+        )
+    connection.close()
+    with caplog.at_level(logging.WARNING, logger="simtune.storage.schema"):
+        with Study.load(store, "s") as study:
+            assert study.to_records() == before
+            study.tell(study.pending, evaluate(study.pending))
+    assert f"records store schema version {recorded} but already has the tables" in caplog.text
+    connection = sqlite3.connect(store)
+    version = connection.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
+    connection.close()
+    assert version == (str(SCHEMA_VERSION),)

@@ -52,7 +52,8 @@ def put_lease(path: Path, *, pid: int, host: str, age: float, evaluator: int | N
     connection = sqlite3.connect(path)
     with connection:
         connection.execute(
-            "INSERT OR REPLACE INTO leases VALUES (1, 'someone', ?, ?, '2026-01-01', ?, ?)",
+            "INSERT OR REPLACE INTO leases (study_id, owner, pid, host, acquired_at, heartbeat, "
+            "evaluator_pid) VALUES (1, 'someone', ?, ?, '2026-01-01', ?, ?)",
             (pid, host, time.time() - age, evaluator),
         )
     connection.close()

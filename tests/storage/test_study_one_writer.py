@@ -21,7 +21,8 @@ def _put_lease(path: Path, *, owner: str = "someone", host: str = "robot-pc", ag
     connection = sqlite3.connect(path)
     with connection:
         connection.execute(
-            "INSERT OR REPLACE INTO leases VALUES (1, ?, 4242, ?, '2026-01-01', ?, NULL)",
+            "INSERT OR REPLACE INTO leases (study_id, owner, pid, host, acquired_at, heartbeat) "
+            "VALUES (1, ?, 4242, ?, '2026-01-01', ?)",
             (owner, host, time.time() - age),
         )
     connection.close()

@@ -173,7 +173,7 @@ def test_a_version_2_store_is_migrated_and_replayed_once(tmp_path):
     connection = sqlite3.connect(path)
     version = connection.execute("SELECT value FROM meta WHERE key = 'schema_version'").fetchone()
     connection.close()
-    assert version == (str(SCHEMA_VERSION),) and SCHEMA_VERSION == 3
+    assert version == (str(SCHEMA_VERSION),) and SCHEMA_VERSION == 4
     assert same_as_replay(path, "old").startswith("restored")
 
 

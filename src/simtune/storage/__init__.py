@@ -26,6 +26,7 @@ from simtune.storage.errors import (
     StudyConfigError,
     StudyExistsError,
     StudyNotFoundError,
+    StudyStoppedError,
 )
 from simtune.storage.records import StudyHeader, Trial
 from simtune.storage.schema import APPLICATION_ID, SCHEMA_VERSION
@@ -52,6 +53,7 @@ __all__ = [
     "StudyExistsError",
     "StudyHeader",
     "StudyNotFoundError",
+    "StudyStoppedError",
     "Trial",
     "default_storage",
 ]

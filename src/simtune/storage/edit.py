@@ -17,6 +17,7 @@ from simtune.storage.records import (
     Event,
     StudyHeader,
     Trial,
+    delete_measurements,
     now,
     read_events,
     read_header,
@@ -61,6 +62,8 @@ def undo_last_tell(connection: Connection, header: StudyHeader) -> Undone:
     count = retract_events(connection, header.study_id, last.seq, now())
     # The snapshot may hold the retracted values; the study is replayed (and snapshotted) anew.
     delete_snapshot(connection, header.study_id)
+    # A measured value waiting for its tell belongs to a query that is retracted now.
+    delete_measurements(connection, header.study_id)
     return Undone(trial, count)
 
 
@@ -102,6 +105,7 @@ def delete(path: str | Path, name: str, *, timeout: float = DEFAULT_TIMEOUT) -> 
             if connection.schema_version >= 2:
                 connection.execute("DELETE FROM leases WHERE study_id = ?", (header.study_id,))
             delete_snapshot(connection, header.study_id)
+            delete_measurements(connection, header.study_id)
             connection.execute("DELETE FROM events WHERE study_id = ?", (header.study_id,))
             connection.execute("DELETE FROM studies WHERE study_id = ?", (header.study_id,))
     return view

@@ -6,7 +6,12 @@ partial write: when a storage operation fails, the file holds exactly what it he
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 from simtune.errors import SimtuneError
+
+if TYPE_CHECKING:
+    from simtune.loop import Result
 
 
 class StorageError(SimtuneError):
@@ -76,3 +81,11 @@ class StudyBusyError(StorageError):
 
 class NothingToUndoError(StorageError, ValueError):
     """`undo` found no told value to take back."""
+
+
+class StudyStoppedError(StorageError):
+    """An operator stopped the run (`simtune study stop`, or `study tell --failed` while it
+    ran); the runner ended the rollout and recorded its failure before raising this."""
+
+    #: The evaluations of the run (set by `Study.optimize`).
+    result: Result

@@ -1,16 +1,25 @@
 """One runner per study: an exclusive lease in the store, with a heartbeat.
 
 `simtune study run` and `simtune.optimize(..., storage=...)` hold the lease of their study while
-they evaluate. It records who holds it (a random owner id, the PID, the host name), when, a
-heartbeat refreshed every :data:`HEARTBEAT_INTERVAL` seconds by a background thread, and the PID
-of the evaluator's guard process while an evaluation runs. A second runner is refused with a
-message naming the holder. A lease is *stale*, and is taken over with a logged note, when
+they evaluate. It records who holds it (a random owner id, the PID with its start time, the host
+name), when, a heartbeat refreshed every :data:`HEARTBEAT_INTERVAL` seconds by a background
+thread, and the PID (and start time) of the evaluator's guard process while an evaluation runs.
+A second runner is refused with a message naming the holder. A lease is *stale*, and is taken
+over with a logged note, when
 
-* its heartbeat is older than :data:`STALE_AFTER` seconds (a runner on any host that stopped), or
-* it was taken on this host by a process that no longer exists (a runner that crashed).
+* it was taken on this host by a process that no longer exists, or whose PID now belongs to
+  another process (a different start time: the PID was reused, e.g. after a reboot), or
+* on another host, its heartbeat is more than :data:`STALE_AFTER` seconds old or in the future.
 
-Even a stale lease is not taken over while the evaluator it records is still alive on this host
-(a rollout may still be moving the robot): the new runner refuses to start a second one.
+On the runner's own host the PID decides, whatever the heartbeat says (a paused runner is
+alive). Even a stale lease is not taken over while the evaluator it records is still alive on
+this host (a rollout may still be moving the robot): the new runner refuses to start a second
+one. The lease row also carries an operator's stop request (`simtune study stop`), which the
+runner polls while it evaluates (:meth:`Lease.stop_request`); and `simtune study unlock` clears
+a lease the user knows is dead (:func:`clear_lease`).
+
+Leases written before the start times were recorded (store schema 3) have none; their PIDs are
+then checked for existence only, as before.
 """
 
 from __future__ import annotations
@@ -22,10 +31,11 @@ import threading
 import time
 import uuid
 from dataclasses import dataclass
+from typing import Any
 
 from simtune.storage.errors import StorageError, StudyBusyError
 from simtune.storage.records import now
-from simtune.storage.schema import Connection, open_store
+from simtune.storage.schema import SCHEMA_VERSION, Connection, open_store
 
 logger = logging.getLogger(__name__)
 
@@ -38,6 +48,38 @@ STALE_AFTER = 60.0
 EVALUATOR_EXIT_GRACE = 10.0
 
 
+#: Seconds between two reads of the lease row for an operator's stop request while evaluating.
+STOP_POLL_INTERVAL = 0.2
+
+
+@dataclass(frozen=True)
+class StopRequest:
+    """An operator's request, stored in the lease row, that the runner end its rollout.
+
+    Attributes:
+        reason: recorded as the failure reason of the query in flight.
+        query_id: the query the operator meant (None: whichever one runs).
+        requested_by: who asked (`PID 123 on host robot-pc`).
+    """
+
+    reason: str
+    query_id: int | None
+    requested_by: str
+
+
+class StopRequested(BaseException):
+    """An operator's stop request reached the runner (raised inside it, handled by
+    `Study.optimize`, which records the failure).
+
+    A BaseException, like KeyboardInterrupt: it is no failed evaluation to retry, so it passes
+    through the loop's handling of those.
+    """
+
+    def __init__(self, request: StopRequest) -> None:
+        super().__init__(request.reason)
+        self.request = request
+
+
 @dataclass(frozen=True)
 class LeaseHolder:
     """A lease row: who runs the study."""
@@ -48,14 +90,18 @@ class LeaseHolder:
     acquired_at: str
     heartbeat: float
     evaluator_pid: int | None
+    #: Start time of the runner's process (clock ticks after boot, /proc); None if not known.
+    pid_start: int | None = None
+    #: Start time of the evaluator's guard process; None if not known.
+    evaluator_start: int | None = None
+    #: A stop request of an operator, not yet acted on.
+    stop: StopRequest | None = None
 
     def describe(self) -> str:
         """`PID 123 on host robot-pc since ..., last heartbeat 3 s ago`."""
-        age = max(time.time() - self.heartbeat, 0.0)
-        return (
-            f"PID {self.pid} on host {self.host} since {self.acquired_at}, last heartbeat "
-            f"{age:.0f} s ago"
-        )
+        age = time.time() - self.heartbeat
+        beat = f"{age:.0f} s ago" if age >= 0 else f"{-age:.0f} s in the future"
+        return f"PID {self.pid} on host {self.host} since {self.acquired_at}, last heartbeat {beat}"
 
     def stale_reason(self) -> str | None:
         """Why this lease no longer protects a live runner (None: it does).
@@ -67,9 +113,7 @@ class LeaseHolder:
         forward on the writer) counts as stale once it is more than STALE_AFTER ahead.
         """
         if self.host == hostname():
-            if not pid_alive(self.pid):
-                return f"process {self.pid} no longer exists on this host"
-            return None
+            return _not_the_process(self.pid, self.pid_start)
         age = time.time() - self.heartbeat
         if age > STALE_AFTER:
             return f"its heartbeat is {age:.0f} s old (stale after {STALE_AFTER:g} s)"
@@ -81,10 +125,30 @@ class LeaseHolder:
         return None
 
     def live_evaluator(self, grace: float = 0.0) -> int | None:
-        """The recorded evaluator PID if it is still running on this host after `grace` s."""
+        """The recorded evaluator PID if it is still running on this host after `grace` s
+        (a process that now holds the PID but started at another time is not it)."""
         if self.evaluator_pid is None or self.host != hostname():
             return None
-        return None if wait_gone(self.evaluator_pid, grace) else self.evaluator_pid
+        gone = wait_gone(self.evaluator_pid, grace, self.evaluator_start)
+        return None if gone else self.evaluator_pid
+
+    def alive_here(self) -> bool:
+        """Whether the runner is a live process on this host (its PID and start time)."""
+        return self.host == hostname() and _not_the_process(self.pid, self.pid_start) is None
+
+
+def _not_the_process(pid: int, start: int | None) -> str | None:
+    """Why `pid` (started at `start`, if known) is no longer the recorded process, or None."""
+    if not pid_alive(pid):
+        return f"process {pid} no longer exists on this host"
+    if start is not None:
+        current = process_start(pid)
+        if current is not None and current != start:
+            return (
+                f"PID {pid} now belongs to another process on this host (started at "
+                f"{current} clock ticks after boot, the runner at {start}: the PID was reused)"
+            )
+    return None
 
 
 def hostname() -> str:
@@ -120,10 +184,31 @@ def _is_zombie(pid: int) -> bool:
     return state in ([b"Z"], [b"X"])
 
 
-def wait_gone(pid: int, timeout: float) -> bool:
-    """Wait up to `timeout` seconds for a process to exit; whether it did."""
+def process_start(pid: int) -> int | None:
+    """When process `pid` started, in clock ticks after boot (field 22 of /proc/PID/stat);
+    None without procfs (macOS, Windows) or if the process is gone.
+
+    A PID is reused once its process has exited (soon after a reboot, or when PIDs wrap
+    around); the start time tells the process recorded in a lease from a newer one.
+    """
+    try:
+        with open(f"/proc/{pid}/stat", "rb") as stat:
+            fields = stat.read()
+    except OSError:
+        return None
+    # "pid (comm) state ppid ...": after the last ")" come fields 3, 4, ...; 22 is index 19.
+    rest = fields[fields.rfind(b")") + 1 :].split()
+    try:
+        return int(rest[19])
+    except (IndexError, ValueError):
+        return None
+
+
+def wait_gone(pid: int, timeout: float, start: int | None = None) -> bool:
+    """Wait up to `timeout` seconds for a process (started at `start`, if known) to exit;
+    whether it did (a process that took over its PID does not count)."""
     deadline = time.monotonic() + timeout
-    while pid_alive(pid):
+    while _not_the_process(pid, start) is None:
         if time.monotonic() >= deadline:
             return False
         time.sleep(0.05)
@@ -138,6 +223,14 @@ def read_lease(connection: Connection, study_id: int) -> LeaseHolder | None:
     if not rows:
         return None
     row = rows[0]
+    keys = row.keys()
+
+    def column(name: str) -> Any:  # absent from leases written with store schema 2 or 3
+        return row[name] if name in keys else None
+
+    stop = None
+    if column("stop_reason") is not None:
+        stop = StopRequest(row["stop_reason"], row["stop_query"], row["stop_by"] or "?")
     return LeaseHolder(
         row["owner"],
         row["pid"],
@@ -145,6 +238,9 @@ def read_lease(connection: Connection, study_id: int) -> LeaseHolder | None:
         row["acquired_at"],
         row["heartbeat"],
         row["evaluator_pid"],
+        column("pid_start"),
+        column("evaluator_start"),
+        stop,
     )
 
 
@@ -154,8 +250,34 @@ def check_not_running(connection: Connection, study_id: int, name: str, action: 
     if holder is not None and holder.stale_reason() is None:
         raise StudyBusyError(
             f"cannot {action}: study {name!r} in {connection.path} is being run by "
-            f"{holder.describe()}; stop that run first. Nothing was written"
+            f"{holder.describe()}; stop that run first (simtune study stop {name}). Nothing "
+            "was written"
         )
+
+
+def request_stop(connection: Connection, study_id: int, owner: str, request: StopRequest) -> bool:
+    """Store an operator's stop request in the lease of runner `owner` (inside a write);
+    False if that runner no longer holds the lease."""
+    cursor = connection.execute(
+        "UPDATE leases SET stop_reason = ?, stop_query = ?, stop_by = ? "
+        "WHERE study_id = ? AND owner = ?",
+        (request.reason, request.query_id, request.requested_by, study_id, owner),
+    )
+    return cursor.rowcount == 1
+
+
+def clear_lease(connection: Connection, study_id: int, owner: str) -> bool:
+    """Delete the lease of runner `owner` (inside a write; `simtune study unlock`); False if
+    the lease is no longer that runner's (released or taken over meanwhile)."""
+    cursor = connection.execute(
+        "DELETE FROM leases WHERE study_id = ? AND owner = ?", (study_id, owner)
+    )
+    return cursor.rowcount == 1
+
+
+def this_process() -> str:
+    """`PID 123 on host robot-pc`: who makes a request, for messages."""
+    return f"PID {os.getpid()} on host {hostname()}"
 
 
 class Lease:
@@ -176,6 +298,8 @@ class Lease:
         self._stop = threading.Event()
         self._lost = threading.Event()
         self._thread: threading.Thread | None = None
+        self._polled = 0.0
+        self._request: StopRequest | None = None
 
     def acquire(self) -> Lease:
         """Take the lease (or a stale one, with a logged note).
@@ -184,7 +308,7 @@ class Lease:
             StudyBusyError: another live runner holds it, or the evaluator a previous runner
                 started is still running on this host (nothing is written then).
         """
-        if self._connection.schema_version < 2:
+        if self._connection.schema_version < SCHEMA_VERSION:
             raise StorageError(
                 f"{self._connection.path} uses an old store schema and cannot be upgraded "
                 "(read-only?); a study in it cannot be run"
@@ -217,8 +341,16 @@ class Lease:
                 )
             self._connection.execute(
                 "INSERT OR REPLACE INTO leases (study_id, owner, pid, host, acquired_at, "
-                "heartbeat, evaluator_pid) VALUES (?, ?, ?, ?, ?, ?, NULL)",
-                (self._study_id, self.owner, os.getpid(), hostname(), now(), time.time()),
+                "heartbeat, evaluator_pid, pid_start) VALUES (?, ?, ?, ?, ?, ?, NULL, ?)",
+                (
+                    self._study_id,
+                    self.owner,
+                    os.getpid(),
+                    hostname(),
+                    now(),
+                    time.time(),
+                    process_start(os.getpid()),
+                ),
             )
         if self.note is not None:
             logger.warning("%s", self.note)
@@ -234,7 +366,11 @@ class Lease:
         """
         try:
             with self._connection.write(f"record the evaluator of study {self._name!r}"):
-                kept = self._update("evaluator_pid = ?, heartbeat = ?", (pid, time.time()))
+                start = None if pid is None else process_start(pid)
+                kept = self._update(
+                    "evaluator_pid = ?, evaluator_start = ?, heartbeat = ?",
+                    (pid, start, time.time()),
+                )
                 if not kept and pid is not None:
                     # The lease is no longer this runner's: another one took it over.
                     self._lost.set()
@@ -251,6 +387,34 @@ class Lease:
                 f"the runner lease of study {self._name!r} was taken over by another process "
                 f"(this runner's heartbeat lapsed for over {STALE_AFTER:g} s); stopping"
             )
+
+    def stop_request(self, *, now: bool = False) -> StopRequest | None:
+        """An operator's stop request for this runner, read from the lease row at most every
+        :data:`STOP_POLL_INTERVAL` seconds (`now`: read it regardless); once seen it stays.
+
+        A read that fails (a locked file) is retried at the next poll.
+        """
+        if self._request is not None:
+            return self._request
+        moment = time.monotonic()
+        if not now and moment - self._polled < STOP_POLL_INTERVAL:
+            return None
+        self._polled = moment
+        try:
+            holder = read_lease(self._connection, self._study_id)
+        except StorageError as error:
+            logger.info("could not read the lease of study %r: %s", self._name, error)
+            return None
+        if holder is not None and holder.owner == self.owner:
+            self._request = holder.stop
+        return self._request
+
+    def check_stop(self, *, now: bool = False) -> None:
+        """Raise :class:`StopRequested` if an operator asked this runner to stop (polled at
+        most every :data:`STOP_POLL_INTERVAL` s unless `now`)."""
+        request = self.stop_request(now=now)
+        if request is not None:
+            raise StopRequested(request)
 
     def release(self) -> None:
         """Stop the heartbeat and give the lease back."""

@@ -369,3 +369,69 @@ def _event(row: Any, connection: Connection) -> Event:
             f"event {row['seq']} of study {row['study_id']} in {connection.path} is unreadable "
             f"({error})"
         ) from error
+
+
+# ---------------------------------------------------------------------- measurements
+@dataclass(frozen=True, eq=False)
+class Measurement:
+    """A value an evaluator returned for a pending query, stored before the optimizer update.
+
+    The runner writes it the moment the value arrives and deletes it in the transaction that
+    records the query's tell (or failure), so a runner killed during the update leaves it
+    behind, and the next run tells it instead of running the rollout again.
+    """
+
+    query_id: int
+    value: float
+    theta: np.ndarray
+    owner: str | None
+    created_at: str
+
+
+def insert_measurement(
+    connection: Connection,
+    study_id: int,
+    query_id: int,
+    value: float,
+    theta: np.ndarray,
+    owner: str | None,
+) -> None:
+    """Store (or replace) the measured value of a pending query (inside a write)."""
+    connection.execute(
+        "INSERT OR REPLACE INTO measurements (study_id, query_id, value, theta, owner, "
+        "created_at) VALUES (?, ?, ?, ?, ?, ?)",
+        (study_id, query_id, value, dumps([float(x) for x in theta]), owner, now()),
+    )
+
+
+def read_measurement(connection: Connection, study_id: int, query_id: int) -> Measurement | None:
+    """The stored measured value of query `query_id`, if any (None on a pre-4 store)."""
+    if connection.schema_version < 4:
+        return None
+    rows = connection.read(
+        "SELECT * FROM measurements WHERE study_id = ? AND query_id = ?", (study_id, query_id)
+    )
+    if not rows:
+        return None
+    row = rows[0]
+    try:
+        theta = np.array(json.loads(row["theta"]), dtype=float)
+    except (json.JSONDecodeError, TypeError, ValueError) as error:
+        raise CorruptStoreError(
+            f"the measured value of query {query_id} of study {study_id} in {connection.path} "
+            f"is unreadable ({error})"
+        ) from error
+    theta.setflags(write=False)
+    return Measurement(query_id, float(row["value"]), theta, row["owner"], row["created_at"])
+
+
+def delete_measurements(connection: Connection, study_id: int, query_id: int | None = None) -> None:
+    """Drop the measured value of query `query_id` (None: of every query) (inside a write)."""
+    if connection.schema_version < 4:
+        return
+    if query_id is None:
+        connection.execute("DELETE FROM measurements WHERE study_id = ?", (study_id,))
+    else:
+        connection.execute(
+            "DELETE FROM measurements WHERE study_id = ? AND query_id = ?", (study_id, query_id)
+        )

@@ -1,15 +1,20 @@
 """The SQLite file behind a study store: identification, schema, transactions, error mapping.
 
 A simtune store is an SQLite database whose header carries `PRAGMA application_id` =
-:data:`APPLICATION_ID` and whose `meta` table holds the `schema_version`. Tables (version 3):
+:data:`APPLICATION_ID` and whose `meta` table holds the `schema_version`. Tables (version 4):
 
     meta(key, value)                          schema_version, created_by
     studies(study_id, name UNIQUE, method, optimizer_class, config JSON, seed, direction,
             budget, versions JSON, attrs JSON, created_at)
     events(study_id, seq, kind, query_id, theta JSON, source, update_index, role, attempt,
            value, reason, created_at, retracted_at)   PRIMARY KEY (study_id, seq)
-    leases(study_id, owner, pid, host, acquired_at, heartbeat, evaluator_pid)
-                                              the runner of a study (one at a time)
+    leases(study_id, owner, pid, host, acquired_at, heartbeat, evaluator_pid, pid_start,
+           evaluator_start, stop_reason, stop_query, stop_by)
+                                              the runner of a study (one at a time), and an
+                                              operator's request that it stop
+    measurements(study_id, query_id, value, theta JSON, owner, created_at)
+                                              a value an evaluator returned, stored before
+                                              the optimizer update (the runner tells it)
     snapshots(study_id PRIMARY KEY, seq, n_retracted, events_digest, encoding, format,
               versions JSON, state JSON, arrays BLOB, checksum, created_at)
                                               the optimizer state after event `seq`
@@ -21,9 +26,11 @@ outcome per query id" a property of the file, not only of the code that writes i
 with `retracted_at` set was taken back (`simtune study undo`): it stays in the file but replay
 and every view skip it.
 
-Version 1 files (no `retracted_at`, no `leases`) and version 2 files (no `snapshots`) are
-migrated to version 3 when opened; an old file that cannot be written (read-only) is still
-read (and replayed: it has no snapshots).
+Version 1 files (no `retracted_at`, no `leases`), version 2 files (no `snapshots`) and version
+3 files (no `measurements`, no start times in leases) are migrated to version 4 when opened; an
+old file that cannot be written (read-only) is still read (and replayed if it has no
+snapshots). A migration skips what the file already has, so a file whose recorded version was
+lowered by hand is repaired (with a warning) instead of failing on "table already exists".
 
 The database runs in WAL mode with `synchronous=FULL` (a committed event survives a power cut);
 every write is one `BEGIN IMMEDIATE` transaction.
@@ -33,6 +40,7 @@ from __future__ import annotations
 
 import logging
 import os
+import re
 import sqlite3
 import time
 from collections.abc import Callable, Iterator
@@ -54,7 +62,7 @@ from simtune.storage.errors import (
 logger = logging.getLogger(__name__)
 
 APPLICATION_ID = 0x534D544E  # "SMTN"
-SCHEMA_VERSION = 3
+SCHEMA_VERSION = 4
 DEFAULT_TIMEOUT = 30.0
 LOCK_ATTEMPTS = 3
 
@@ -133,7 +141,27 @@ CREATE TABLE snapshots (
     created_at TEXT NOT NULL
 ) STRICT;
 """
-_MIGRATIONS = {2: _MIGRATION_2, 3: _MIGRATION_3}
+# Version 3 -> 4: process start times in leases (a reused PID is not the runner), an operator's
+# stop request, and measured values stored before the optimizer update (no lost rollouts).
+_MIGRATION_4 = """
+ALTER TABLE leases ADD COLUMN pid_start INTEGER;
+ALTER TABLE leases ADD COLUMN evaluator_start INTEGER;
+ALTER TABLE leases ADD COLUMN stop_reason TEXT;
+ALTER TABLE leases ADD COLUMN stop_query INTEGER;
+ALTER TABLE leases ADD COLUMN stop_by TEXT;
+CREATE TABLE measurements (
+    study_id INTEGER NOT NULL REFERENCES studies (study_id) ON DELETE CASCADE,
+    query_id INTEGER NOT NULL,
+    value REAL NOT NULL,
+    theta TEXT NOT NULL,
+    owner TEXT,
+    created_at TEXT NOT NULL,
+    PRIMARY KEY (study_id, query_id)
+) STRICT;
+"""
+_MIGRATIONS = {2: _MIGRATION_2, 3: _MIGRATION_3, 4: _MIGRATION_4}
+_ADD_COLUMN = re.compile(r"ALTER TABLE (\w+) ADD COLUMN (\w+)")
+_CREATE = re.compile(r"CREATE (?:UNIQUE )?(TABLE|INDEX) (\w+)")
 
 T = TypeVar("T")
 
@@ -348,7 +376,7 @@ def _identify(connection: Connection, create: bool) -> None:
         # Another process may have initialized the file since we looked.
         if _application_id(connection) == APPLICATION_ID:
             return
-        for statement in (_TABLES + _MIGRATION_2 + _MIGRATION_3).split(";"):
+        for statement in (_TABLES + "".join(_MIGRATIONS.values())).split(";"):
             if statement.strip():
                 connection.execute(statement)
         connection.execute(f"PRAGMA application_id = {APPLICATION_ID}")
@@ -395,11 +423,14 @@ def _migrate(connection: Connection, version: int) -> None:
             current = int(
                 connection.read("SELECT value FROM meta WHERE key = 'schema_version'")[0][0]
             )
+            skipped: list[str] = []
             if current < SCHEMA_VERSION:
                 for target in range(current + 1, SCHEMA_VERSION + 1):
                     for statement in _MIGRATIONS[target].split(";"):
-                        if statement.strip():
+                        if statement.strip() and not _already_done(connection, statement):
                             connection.execute(statement)
+                        elif statement.strip():
+                            skipped.append(statement.strip().splitlines()[0].rstrip(" ("))
                 connection.execute(
                     "UPDATE meta SET value = ? WHERE key = 'schema_version'", (str(SCHEMA_VERSION),)
                 )
@@ -409,9 +440,39 @@ def _migrate(connection: Connection, version: int) -> None:
         )
         connection.schema_version = version
         return
+    if skipped:
+        # The meta table says an older version than the tables are: someone lowered it (or
+        # restored it from an old copy). The tables decide; the recorded version is repaired.
+        logger.warning(
+            "%s records store schema version %d but already has the tables of a later one "
+            "(%s); its recorded version was corrected to %d",
+            connection.path,
+            version,
+            "; ".join(skipped[:4]) + ("; ..." if len(skipped) > 4 else ""),
+            SCHEMA_VERSION,
+        )
+        return
     logger.info(
         "upgraded %s from schema version %d to %d", connection.path, version, SCHEMA_VERSION
     )
+
+
+def _already_done(connection: Connection, statement: str) -> bool:
+    """Whether the file already has what a migration statement adds (a column, a table or an
+    index); a DROP is never skipped (the CREATE after it restores the object)."""
+    added = _ADD_COLUMN.search(statement)
+    if added is not None:
+        table, column = added.groups()
+        columns = [row[1] for row in connection.read(f"PRAGMA table_info({table})")]
+        return column in columns
+    created = _CREATE.search(statement)
+    if created is not None:
+        kind, name = created.groups()
+        rows = connection.read(
+            "SELECT 1 FROM sqlite_schema WHERE type = ? AND name = ?", (kind.lower(), name)
+        )
+        return bool(rows)
+    return False
 
 
 def _check_version(connection: Connection) -> int:
