@@ -1,7 +1,8 @@
 """Guard process between simtune and an evaluator command; kills the evaluator with its runner.
 
 Run by :class:`simtune.sources.CommandSource` as `python -I -S _evaluator_guard.py RUNNER_PID
-COMMAND` (standard library only, so it starts in milliseconds and never imports simtune). It
+COMMAND [REPORT_FD [QUERY_FILE]]` (standard library only, so it starts in milliseconds and never
+imports simtune). It
 
 1. asks Linux to send it SIGTERM when its parent dies (`PR_SET_PDEATHSIG`), then checks that
    the parent is still RUNNER_PID (the runner may have died before the request took effect);
@@ -11,7 +12,14 @@ COMMAND` (standard library only, so it starts in milliseconds and never imports 
    children that would keep a rollout going or hold stdout open), and exits with the shell's
    status (dying of the same signal if the shell was killed);
 4. on SIGTERM, SIGHUP or SIGINT, or as soon as its parent is gone (polled too, for systems
-   without parent-death signals), SIGKILLs the whole evaluator group and exits.
+   without parent-death signals), SIGKILLs the whole evaluator group and exits;
+5. writes `group PGID` to the file descriptor REPORT_FD once the shell runs, and `done` once it
+   has killed the group on any of its own ways out, so that a runner whose guard died without
+   `done` (killed by the evaluator itself) kills the group instead; and removes QUERY_FILE on
+   its way out (a runner killed by SIGKILL cannot).
+
+The shell's exit is noticed at once where Linux offers a pidfd (`os.pidfd_open`), so the value
+reaches the runner without a poll interval's delay; the parent is still polled.
 
 On Linux the guard is also a child subreaper (`PR_SET_CHILD_SUBREAPER`): a descendant that left
 the evaluator's process group (`setsid`, a double fork) and lost its parent is re-parented to
@@ -27,6 +35,7 @@ from __future__ import annotations
 
 import ctypes
 import os
+import select
 import signal
 import subprocess
 import sys
@@ -109,6 +118,45 @@ def _kill_group(pgid: int, exclude: int | None = None) -> None:
         time.sleep(POLL / 5)
 
 
+def _report(fd: int | None, line: str) -> None:
+    """One line to the runner's report pipe (ignored if it is gone)."""
+    if fd is None:
+        return
+    try:
+        os.write(fd, line.encode() + b"\n")
+    except OSError:
+        pass
+
+
+def _remove(path: str | None) -> None:
+    if path:
+        try:
+            os.unlink(path)
+        except OSError:
+            pass
+
+
+def _wait_a_moment(pidfd: int | None) -> None:
+    """Sleep one poll interval, or less if the shell exits meanwhile (its pidfd is readable)."""
+    if pidfd is None:
+        time.sleep(POLL)
+        return
+    try:
+        select.select([pidfd], [], [], POLL)
+    except (OSError, ValueError):
+        time.sleep(POLL)
+
+
+def _pidfd(pid: int) -> int | None:
+    opener = getattr(os, "pidfd_open", None)
+    if opener is None:
+        return None
+    try:
+        return int(opener(pid))
+    except OSError:  # kernels before 5.3
+        return None
+
+
 def _exited(shell: subprocess.Popen[bytes]) -> bool:
     """Whether the shell exited; where possible it is left unreaped (a zombie), so its PID,
     which is the group id, cannot be reused before the rest of the group is killed."""
@@ -119,15 +167,20 @@ def _exited(shell: subprocess.Popen[bytes]) -> bool:
 
 def main() -> int:
     runner, command = int(sys.argv[1]), sys.argv[2]
+    report = int(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[3] else None
+    query_file = sys.argv[4] if len(sys.argv) > 4 else None
     _parent_death_signal(signal.SIGTERM)
     _become_subreaper()
     if os.getppid() != runner:  # the runner died before the request took effect
+        _remove(query_file)
         return 125
     child: list[int] = []
 
     def stop(signum: int, _frame: object) -> None:
         if child:
             _kill_group(child[0])
+        _report(report, "done")
+        _remove(query_file)
         os._exit(128 + signum)
 
     for signum in STOP_SIGNALS:
@@ -138,16 +191,24 @@ def main() -> int:
         _parent_death_signal(signal.SIGKILL)
         if os.getppid() != guard:
             os._exit(125)
+        # Reported before the command runs (preexec_fn runs before the descriptors are
+        # closed), so that an evaluator which kills the guard at once still has a known group.
+        _report(report, f"group {os.getpid()}")
 
     guard = os.getpid()
     shell = subprocess.Popen(["/bin/sh", "-c", command], preexec_fn=in_child)
     child.append(shell.pid)
+    pidfd = _pidfd(shell.pid)
     while not _exited(shell):
         if os.getppid() != runner:
             _kill_group(shell.pid)
+            _report(report, "done")
+            _remove(query_file)
             return 125
-        time.sleep(POLL)
+        _wait_a_moment(pidfd)
     _kill_group(shell.pid, exclude=shell.pid)
+    _report(report, "done")
+    _remove(query_file)
     status = shell.wait()
     if status < 0:
         for signum in STOP_SIGNALS:

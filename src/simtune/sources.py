@@ -162,10 +162,12 @@ class CommandSource:
 
     The command runs under a small guard process (:mod:`simtune._evaluator_guard`) in its own
     process group; the whole group is killed when the evaluation times out, when simtune is
-    interrupted (SIGINT, SIGTERM, SIGHUP), when simtune dies (even by SIGKILL: the guard gets a
-    parent-death signal on Linux and polls for its parent elsewhere), and when the command
-    exits while background children of it still run. Output is read as a stream and only its
-    tail is kept (:data:`STDOUT_TAIL`, :data:`STDERR_TAIL` bytes), so memory stays constant.
+    interrupted (SIGINT, SIGTERM, SIGHUP), when `interrupt` raises, when simtune dies (even by
+    SIGKILL: the guard gets a parent-death signal on Linux and polls for its parent elsewhere),
+    and when the command exits while background children of it still run. If the guard itself
+    dies without having killed the group (the evaluator killed it), simtune kills the group.
+    Output is read as a stream and only its tail is kept (:data:`STDOUT_TAIL`,
+    :data:`STDERR_TAIL` bytes), so memory stays constant.
 
     Attributes:
         command: shell command line; `{query_file}` in it is replaced by the query file's path.
@@ -174,6 +176,9 @@ class CommandSource:
         cwd: working directory.
         on_start: called with the guard's PID once the evaluator runs (e.g. to record it).
         on_end: called (no arguments) once the evaluator and its group are gone.
+        interrupt: called (no arguments) about every 50 ms while the evaluator runs; an
+            exception it raises ends the evaluation (the evaluator group is killed first) and
+            propagates (an operator's stop request, for example).
     """
 
     command: str
@@ -182,6 +187,7 @@ class CommandSource:
     cwd: str | None = None
     on_start: Callable[[int], None] | None = field(default=None, repr=False, compare=False)
     on_end: Callable[[], None] | None = field(default=None, repr=False, compare=False)
+    interrupt: Callable[[], None] | None = field(default=None, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         self.timeout = check_timeout(self.timeout)
@@ -196,28 +202,45 @@ class CommandSource:
         """Run the command on `theta`; the JSON holds `theta`, then the keys of `context`."""
         payload = {"theta": np.asarray(theta, dtype=float).tolist(), **context}
         text = json.dumps(payload)
-        with tempfile.NamedTemporaryFile("w", suffix=".json", delete=False) as handle:
+        with tempfile.NamedTemporaryFile(
+            "w", prefix=f"{QUERY_FILE_PREFIX}{os.getpid()}-", suffix=".json", delete=False
+        ) as handle:
             handle.write(text)
             query_file = handle.name
         try:
             return self._run(text, query_file)
         finally:
-            os.unlink(query_file)
+            try:
+                os.unlink(query_file)
+            except FileNotFoundError:  # the guard removed it
+                pass
 
     def _run(self, text: str, query_file: str) -> float:
         command = self.command.replace("{query_file}", shlex.quote(query_file))
         env = {**os.environ, **self.env, "SIMTUNE_QUERY_FILE": query_file}
         # The guard runs in its own session: neither a Ctrl-C in the terminal nor a kill of
-        # simtune's process group reaches it directly; it kills the evaluator group itself.
-        process = subprocess.Popen(
-            [sys.executable, "-I", "-S", _GUARD, str(os.getpid()), command],
-            stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.PIPE,
-            env=env,
-            cwd=self.cwd,
-            start_new_session=True,
-        )
+        # simtune's process group reaches it directly; it kills the evaluator group itself,
+        # and reports the group's id on a pipe of its own (so that it is known if it dies).
+        report, report_end = os.pipe()
+        guard_command = [sys.executable, "-I", "-S", _GUARD, str(os.getpid()), command]
+        try:
+            process = subprocess.Popen(
+                [*guard_command, str(report_end), query_file],
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                env=env,
+                cwd=self.cwd,
+                start_new_session=True,
+                pass_fds=(report_end,),
+            )
+        except BaseException:
+            os.close(report)
+            raise
+        finally:
+            os.close(report_end)
+        guard = _GuardReport(report)
+        orphaned: int | None = None
         try:
             if self.on_start is not None:
                 self.on_start(process.pid)
@@ -233,6 +256,8 @@ class CommandSource:
                         f"evaluator timed out after {self.timeout} s and was killed: "
                         f"{printable(self.command)}"
                     )
+                if self.interrupt is not None:
+                    self.interrupt()
                 try:
                     process.wait(0.05)
                 except subprocess.TimeoutExpired:
@@ -241,8 +266,18 @@ class CommandSource:
             _stop(process)
             raise
         finally:
-            if process.poll() is not None and self.on_end is not None:
-                self.on_end()
+            if process.poll() is not None:
+                orphaned = guard.finish()
+                if self.on_end is not None:
+                    self.on_end()
+            else:  # pragma: no cover - _stop always ends the guard
+                guard.close()
+        if orphaned is not None:
+            raise EvaluationError(
+                f"the evaluator's guard process (PID {process.pid}) died (status "
+                f"{process.returncode}) while the evaluator ran; simtune killed the "
+                f"evaluator's process group {orphaned}: {printable(self.command)}"
+            )
         # The guard has killed any background child, so the pipes close now; a process that
         # left the group and keeps them open is not waited for.
         out, err = stdout.text(PIPE_GRACE), stderr.text(PIPE_GRACE)
@@ -256,6 +291,55 @@ class CommandSource:
                 + (f" (stderr: {' | '.join(tail)})" if tail else "")
             )
         return parse_value(out, self.command)
+
+
+class _GuardReport:
+    """The guard's report pipe: `group PGID` when the evaluator runs, `done` once the guard has
+    killed the group (see :mod:`simtune._evaluator_guard`)."""
+
+    def __init__(self, fd: int) -> None:
+        self._fd = fd
+        self._open = True
+
+    def finish(self) -> int | None:
+        """After the guard exited: if it died without killing the evaluator's group, SIGKILL
+        the group; returns its id then (None: the guard did its job)."""
+        lines = self._read().split()
+        self.close()
+        if b"done" in lines or b"group" not in lines:
+            return None
+        try:
+            group = int(lines[lines.index(b"group") + 1])
+        except (IndexError, ValueError):
+            return None
+        try:
+            os.killpg(group, signal.SIGKILL)
+        except (ProcessLookupError, PermissionError):
+            return None  # the group is gone already
+        return group
+
+    def close(self) -> None:
+        if self._open:
+            os.close(self._fd)
+            self._open = False
+
+    def _read(self) -> bytes:
+        # Only the guard held the write end (the evaluator never gets it), so it is closed.
+        os.set_blocking(self._fd, False)
+        chunks = []
+        while True:
+            try:
+                chunk = os.read(self._fd, 4096)
+            except BlockingIOError:
+                break
+            if not chunk:
+                break
+            chunks.append(chunk)
+        return b"".join(chunks)
+
+
+#: Name prefix of the temporary query files (`simtune-query-PID-...json`).
+QUERY_FILE_PREFIX = "simtune-query-"
 
 
 def _feed(stdin: IO[bytes] | None, text: str) -> None:

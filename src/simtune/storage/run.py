@@ -9,6 +9,9 @@ evaluation.
 
 from __future__ import annotations
 
+import logging
+import os
+import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -16,9 +19,12 @@ from pathlib import Path
 from simtune import loop
 from simtune.loop import Evaluation, Result, check_source_names
 from simtune.optimizers.base import Optimizer, Query
-from simtune.sources import CommandSource, SourceLike
+from simtune.sources import QUERY_FILE_PREFIX, CommandSource, SourceLike
 from simtune.storage.checks import check_range
+from simtune.storage.lease import pid_alive
 from simtune.storage.study import Study, default_storage
+
+logger = logging.getLogger(__name__)
 
 
 def optimize(
@@ -106,7 +112,10 @@ def run_study(
     `attempt`, `study`) on stdin and in `$SIMTUNE_QUERY_FILE`, and prints the value. A failed
     evaluation (crash, non-zero exit, timeout, unparsable or non-finite output) is stored with
     its reason and retried with the same θ under a new id, up to `retries` times in a row. The
-    PID of the running evaluator is recorded in the study's lease.
+    PID of the running evaluator is recorded in the study's lease, and an operator's stop
+    request (`simtune study stop`) read from the lease ends the rollout (the evaluator group is
+    killed) and the run, with the failure recorded (:class:`StudyStoppedError`). Query files
+    left in the temporary directory by killed runners are removed first.
 
     Args:
         study: an open study with a budget.
@@ -120,6 +129,7 @@ def run_study(
 
     Raises:
         EvaluationError: `retries + 1` evaluations failed in a row (every failure is stored).
+        StudyStoppedError: an operator stopped the run.
     """
     if study.budget is None:
         raise ValueError(f"study {study.name!r} has no budget; set one before running it")
@@ -128,12 +138,15 @@ def run_study(
     used = {name: command for name, command in commands.items() if name in needed}
     check_source_names(needed, used, owner=f"study {study.name!r} ({study.method})", what="command")
     with study.lease() as lease:
+        for path in remove_stale_query_files():
+            logger.info("removed %s, the query file of a runner that is gone", path)
         sources = {
             name: _StudyCommand(
                 replace(
                     command,
                     on_start=lease.set_evaluator,
                     on_end=lambda: lease.set_evaluator(None),
+                    interrupt=lease.check_stop,
                 ),
                 study.name,
                 on_start,
@@ -149,6 +162,35 @@ def run_study(
             on_failure=on_failure,
             lease=lease,
         )
+
+
+def remove_stale_query_files(directory: str | None = None) -> list[str]:
+    """Remove the query files left in the temporary directory by runners that are gone
+    (their PID, part of the name, no longer runs); returns the paths removed.
+
+    The guard removes its query file itself when its runner is killed; this catches the rest
+    (a guard killed too, or a runner killed before its guard started).
+    """
+    folder = directory or tempfile.gettempdir()
+    removed: list[str] = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(QUERY_FILE_PREFIX) and name.endswith(".json")):
+            continue
+        pid_text = name[len(QUERY_FILE_PREFIX) :].split("-", 1)[0]
+        if not pid_text.isdigit() or pid_alive(int(pid_text)):
+            continue
+        path = os.path.join(folder, name)
+        try:
+            if os.stat(path).st_uid == os.getuid():
+                os.unlink(path)
+                removed.append(path)
+        except OSError:
+            continue
+    return removed
 
 
 @dataclass(frozen=True)
