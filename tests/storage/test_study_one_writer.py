@@ -97,3 +97,22 @@ def test_the_runner_itself_writes_while_it_holds_the_lease(tmp_path: Path):
         assert result.n_real == 4
         study.set_budget(5)  # after the run: no lease, no other runner
     assert isinstance(result, simtune.Result)
+
+
+def test_undo_rename_delete_and_budget_from_python_are_refused_naming_the_runner(store):
+    from simtune.storage import edit
+
+    _put_lease(store)
+    before = _exported(store)
+    holder = "being run by PID 4242 on host robot-pc"
+    for attempt in (
+        lambda: edit.undo(store, "t"),
+        lambda: edit.rename(store, "t", "u"),
+        lambda: edit.delete(store, "t"),
+        lambda: edit.set_budget(store, "t", 9),
+    ):
+        with pytest.raises(StudyBusyError, match=holder):
+            attempt()
+    with Study.load(store, "t") as study, pytest.raises(StudyBusyError, match=holder):
+        study.undo()
+    assert _exported(store) == before

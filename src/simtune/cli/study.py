@@ -1,7 +1,8 @@
 """`simtune study ...`: create, ask, tell, status, list, run, export and report stored studies.
 
 Exit status: 0 success, 1 error (the message says which), 2 bad command line, 3 `ask` found the
-budget used up. `--json` prints machine-readable output (JSON lines for `run`).
+budget used up, 4 `run` was stopped by an operator (`study stop`, `study tell --failed`).
+`--json` prints machine-readable output (JSON lines for `run`).
 """
 
 from __future__ import annotations
@@ -23,6 +24,9 @@ from simtune.cli.common import add_group, add_kind
 
 EXIT_ERROR = 1
 EXIT_BUDGET = 3
+EXIT_STOPPED = 4
+#: Reason recorded for the query in flight by `simtune study stop` without --reason.
+STOP_REASON = "stopped by the operator (simtune study stop)"
 STOP_SIGNALS = (signal.SIGTERM, signal.SIGHUP)
 
 
@@ -88,6 +92,14 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     )
     tell.add_argument("--failed", metavar="REASON", help="the evaluation failed (no VALUE)")
     tell.add_argument("--theta", metavar="JSON", help="the parameters actually run, if changed")
+    tell.add_argument(
+        "--wait",
+        type=_seconds,
+        default=30.0,
+        metavar="S",
+        help="with --failed while a runner evaluates the query: seconds to wait for it to end "
+        "the rollout and record the failure (default 30)",
+    )
 
     status = action("status", _status, "evaluations, updates, current theta, best, budget left")
     status.add_argument("name", metavar="NAME")
@@ -131,6 +143,32 @@ def register(subparsers: argparse._SubParsersAction) -> None:
         help="retry a failed evaluation up to K times in a row (default 0)",
     )
     run.add_argument("--max-sim-evaluations", type=int, metavar="N")
+
+    stop = action(
+        "stop",
+        _stop,
+        "end the rollout of a running `study run` and stop it (the query is recorded as failed)",
+    )
+    stop.add_argument("name", metavar="NAME")
+    stop.add_argument(
+        "--reason", default=STOP_REASON, help=f"failure reason to record (default: {STOP_REASON})"
+    )
+    stop.add_argument(
+        "--wait",
+        type=_seconds,
+        default=30.0,
+        metavar="S",
+        help="seconds to wait for the runner to act (default 30)",
+    )
+
+    unlock = action("unlock", _unlock, "clear the runner lease of a study whose runner is dead")
+    unlock.add_argument("name", metavar="NAME")
+    unlock.add_argument("--yes", action="store_true", help="do not ask for confirmation")
+    unlock.add_argument(
+        "--force",
+        action="store_true",
+        help="clear it even though the runner or its evaluator is a live process on this host",
+    )
 
     undo = action("undo", _undo, "take back the last told value (kept in the file, retracted)")
     undo.add_argument("name", metavar="NAME")
@@ -183,6 +221,14 @@ def _ask(args: argparse.Namespace) -> int:
     with _load(args) as study:
         query = study.ask()
         left = study.budget_left
+        measured = study.measured
+    if measured is not None:
+        print(
+            f"note: a run stopped after measuring {measured.value!r} for query {query.id}; tell "
+            f"that value (simtune study tell {args.name} {query.id} --value={measured.value!r}) "
+            "or run the study, which tells it, instead of repeating the rollout",
+            file=sys.stderr,
+        )
     if args.json:
         _print_json({"study": args.name, **query.to_dict(), "budget_left": left})
         return 0
@@ -206,6 +252,20 @@ def _tell(args: argparse.Namespace) -> int:
     if value is not None:
         value = _number(value)
     theta = _theta(args.theta)
+    if args.failed is not None and theta is None:
+        from simtune.storage.control import request_stop
+
+        # While a runner evaluates the query, only it may record the failure: ask it to end
+        # the rollout (its evaluator group is killed) and to record the failure itself.
+        asked = request_stop(
+            _storage(args),
+            args.name,
+            args.failed,
+            query_id=args.query_id,
+            timeout=args.lock_timeout,
+        )
+        if asked is not None:
+            return _stopped_runner(args, *asked, reason=args.failed)
     with _load(args) as study:
         if args.failed is not None:
             if theta is not None:
@@ -220,6 +280,127 @@ def _tell(args: argparse.Namespace) -> int:
         print(f"query {trial.id} marked failed: {trial.reason} (ask again for its retry)")
     else:
         print(f"told query {trial.id} = {trial.value!r} ({trial.source}; real {real}/{budget})")
+    return 0
+
+
+def _stop(args: argparse.Namespace) -> int:
+    from simtune.storage.control import lease_holder, request_stop
+
+    asked = request_stop(_storage(args), args.name, args.reason, timeout=args.lock_timeout)
+    if asked is None:
+        holder = lease_holder(_storage(args), args.name, timeout=args.lock_timeout)
+        why = "" if holder is None else f" (its lease is stale: {holder.stale_reason()})"
+        if args.json:
+            _print_json({"study": args.name, "running": False, "stopped": False})
+        else:
+            print(f"study {args.name!r} is not being run{why}; nothing to stop")
+        return 0
+    return _stopped_runner(args, *asked, reason=args.reason)
+
+
+def _stopped_runner(
+    args: argparse.Namespace, holder: Any, query_id: int | None, *, reason: str
+) -> int:
+    """Wait for the runner asked to stop, and say what it did."""
+    from simtune.storage.control import wait_stopped
+
+    what = "its rollout" if query_id is None else f"the rollout of query {query_id}"
+    if not args.json:
+        print(
+            f"asked the runner of study {args.name!r} ({holder.describe()}) to end {what} and "
+            f"stop; waiting up to {args.wait:g} s",
+            file=sys.stderr,
+            flush=True,
+        )
+    outcome = wait_stopped(
+        _storage(args), args.name, holder, query_id, wait=args.wait, timeout=args.lock_timeout
+    )
+    trial = outcome.trial
+    if args.json:
+        _print_json(
+            {
+                "study": args.name,
+                "running": True,
+                "stopped": outcome.stopped,
+                "runner": {"pid": holder.pid, "host": holder.host},
+                "query": None if trial is None else trial.to_dict(),
+            }
+        )
+    if not outcome.stopped:
+        print(
+            f"simtune study {args.action}: the runner ({holder.describe()}) has not acted on the "
+            f"stop within {args.wait:g} s (it may be paused, or its evaluator slow to die); the "
+            "request stays in its lease and it acts on it when it next polls the store. Check "
+            f"with: simtune study status {args.name}",
+            file=sys.stderr,
+        )
+        return EXIT_ERROR
+    if args.json:
+        return 0
+    if trial is None:
+        print(f"the runner of study {args.name!r} has stopped (no query was being evaluated)")
+    elif trial.state == "failed" and trial.reason == reason:
+        print(
+            f"the runner ended the rollout of query {trial.id} ({trial.source}) and recorded it "
+            f"as failed: {reason}; it has stopped. Run the study again to retry the same "
+            "parameters under a new id"
+        )
+    elif trial.state == "told":
+        print(
+            f"query {trial.id} had already been told ({trial.value!r}) when the stop reached the "
+            "runner; it has stopped before the next query"
+        )
+    else:
+        print(
+            f"the runner of study {args.name!r} has stopped; query {trial.id} is "
+            f"{trial.state}" + (f" ({trial.reason})" if trial.reason else "")
+        )
+    return 0
+
+
+def _unlock(args: argparse.Namespace) -> int:
+    from simtune.storage.control import lease_holder, unlock, unlock_refusal
+
+    path = _storage(args)
+    holder = lease_holder(path, args.name, timeout=args.lock_timeout)
+    if holder is None:
+        if args.json:
+            _print_json({"study": args.name, "unlocked": False, "holder": None})
+        else:
+            print(f"study {args.name!r} has no runner lease; nothing to unlock")
+        return 0
+    refusal = unlock_refusal(holder)
+    if refusal is not None and not args.force:
+        raise ValueError(
+            f"refusing to unlock study {args.name!r}, held by {holder.describe()}: {refusal}. "
+            f"Stop it instead (simtune study stop {args.name}), or pass --force if you are sure"
+        )
+    what = f"the runner lease of study {args.name!r}, held by {holder.describe()}"
+    stale = holder.stale_reason()
+    if stale is not None:
+        note = f" ({stale})"
+    elif refusal is not None:
+        note = f" (forced, although {refusal})"
+    else:
+        note = " (its heartbeat looks alive: if that runner is, it stops at its next write)"
+    if not args.yes:
+        if not sys.stdin.isatty():
+            raise ValueError(f"refusing to clear {what} without confirmation: pass --yes")
+        answer = input(f"clear {what}{note}? [y/N] ")
+        if answer.strip().lower() not in ("y", "yes"):
+            print("not unlocked")
+            return EXIT_ERROR
+    unlock(path, args.name, holder.owner, force=args.force, timeout=args.lock_timeout)
+    if args.json:
+        _print_json(
+            {
+                "study": args.name,
+                "unlocked": True,
+                "holder": {"pid": holder.pid, "host": holder.host, "since": holder.acquired_at},
+            }
+        )
+    else:
+        print(f"cleared {what}{note}")
     return 0
 
 
@@ -251,6 +432,12 @@ def _status(args: argparse.Namespace) -> int:
         print(f"  budget left    {info['budget_left']} of {info['budget']} real evaluations")
     if pending is not None:
         print(f"  pending        query {pending['id']} ({pending['source']}), asked, not told")
+    measured = info.get("measured")
+    if measured is not None:
+        print(
+            f"  measured       {measured['value']!r} for query {measured['id']} at "
+            f"{measured['at']}, not told yet: the next `study run` tells it instead of running it"
+        )
     for line in _robot_model_lines(info.get("robot_model")):
         print(line)
     if opened:
@@ -329,6 +516,7 @@ def _list(args: argparse.Namespace) -> int:
 def _run(args: argparse.Namespace) -> int:
     from simtune.errors import EvaluationError
     from simtune.sources import printable
+    from simtune.storage import StudyStoppedError
     from simtune.storage.run import run_study
 
     with _load(args) as study, _stop_on_signals():
@@ -353,6 +541,10 @@ def _run(args: argparse.Namespace) -> int:
                 file=sys.stderr,
             )
             return EXIT_ERROR
+        except StudyStoppedError as stopped:
+            printer.stop_clock()
+            print(f"stopped: {stopped}", file=sys.stderr)
+            return EXIT_STOPPED
         except _Signalled as stop:
             printer.stop_clock()
             print(
@@ -700,6 +892,26 @@ def _positive_seconds(text: str) -> float:
         raise argparse.ArgumentTypeError(
             f"must be a positive number of seconds, got {text!r}"
         ) from error
+
+
+def _seconds(text: str) -> float:
+    """argparse type of `--wait`: a non-negative, finite number of seconds."""
+    try:
+        seconds = float(text)
+    except ValueError:
+        seconds = float("nan")
+    if not 0 <= seconds < float("inf"):
+        raise argparse.ArgumentTypeError(f"must be a non-negative number of seconds, got {text!r}")
+    return seconds
+
+
+def _steps(text: str) -> int:
+    """argparse type of `verify --steps`: an integer from 0 to MAX_STEPS."""
+    from simtune.storage.verify import MAX_STEPS
+
+    if not re.fullmatch(r"\d+", text.strip()) or int(text) > MAX_STEPS:
+        raise argparse.ArgumentTypeError(f"must be an integer from 0 to {MAX_STEPS}, got {text!r}")
+    return int(text)
 
 
 def _summary(theta: Any, shown: int = 4) -> str:

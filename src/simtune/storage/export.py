@@ -101,7 +101,7 @@ def counts(trials: Iterable[Trial]) -> dict[str, dict[str, int]]:
 
 def status(study: Study) -> dict[str, Any]:
     """What `simtune study status` shows: counts, updates, θ*, best value, budget left."""
-    best, pending = study.best, study.pending
+    best, pending, measured = study.best, study.pending, study.measured
     return {
         "name": study.name,
         "path": str(study.path),
@@ -122,6 +122,10 @@ def status(study: Study) -> dict[str, Any]:
         if best is None
         else {"id": best.id, "value": best.value, "theta": best.theta.tolist()},
         "pending": None if pending is None else pending.to_dict(),
+        # A value a runner stored for the pending query but did not tell before it stopped.
+        "measured": None
+        if measured is None
+        else {"id": measured.query_id, "value": measured.value, "at": measured.created_at},
         "versions": study.header.versions,
         # GIBO family: the hyperparameter posterior of the robot model (issue 27).
         "robot_model": robot_model(study.optimizer),

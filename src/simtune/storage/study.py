@@ -39,6 +39,7 @@ from simtune.errors import ReplayError, UnknownQueryError
 from simtune.loop import Evaluation, Result, RetryPolicy, RunOptions
 from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import SourceLike
+from simtune.storage import faults
 from simtune.storage.checks import (
     check_budget,
     check_fresh,
@@ -60,20 +61,25 @@ from simtune.storage.errors import (
     StudyBusyError,
     StudyExistsError,
     StudyNotFoundError,
+    StudyStoppedError,
 )
-from simtune.storage.lease import Lease, read_lease
+from simtune.storage.lease import Lease, StopRequested, read_lease
 from simtune.storage.records import (
     Event,
+    Measurement,
     StudyHeader,
     Trial,
     count_retracted,
+    delete_measurements,
     insert_event,
+    insert_measurement,
     insert_study,
     last_seq,
     now,
     read_events,
     read_header,
     read_headers,
+    read_measurement,
     update_budget,
 )
 from simtune.storage.replay import apply_event, installed_versions, rebuild_optimizer
@@ -341,6 +347,7 @@ class Study(StudyView):
                     f"({_cause(error)}); nothing was written"
                 ) from error
             row = self._snapshot_row(event.seq, self._events)
+            faults.reached("before-tell-commit")  # the crash tests' kill point; else nothing
             try:
                 with self._connection.write(
                     f"record the value of query {identifier!r} in {self.name!r}"
@@ -355,6 +362,7 @@ class Study(StudyView):
                     )
                     if not raced:
                         insert_event(self._connection, study_id, event)
+                        delete_measurements(self._connection, study_id, pending.id)
                         if row is not None:
                             insert_snapshot(self._connection, row)
             except BaseException as error:  # not committed, but the optimizer took the value
@@ -385,6 +393,7 @@ class Study(StudyView):
             self._check_writer(f"record the failure of query {pending.id}")
             event = Event(self._next_seq, "fail", pending.id, now(), reason=str(reason))
             insert_event(self._connection, self._header.study_id, event)
+            delete_measurements(self._connection, self._header.study_id, pending.id)
         self._apply(event)
         logger.info("study %r: query %d failed: %s", self.name, pending.id, reason)
         return self.trial(pending.id)
@@ -476,8 +485,126 @@ class Study(StudyView):
             for t in told
         ]
         result = Result(self.theta, history=history, optimizer=self._optimizer)
-        loop.run_loop(_Leased(self, held), sources, result, run, failures)
+        driver = _Leased(self, held)
+        try:
+            self._tell_measured(result, run)
+            loop.run_loop(driver, sources, result, run, failures)
+        except StopRequested as stop:
+            error = StudyStoppedError(self._record_stop(stop, driver.in_flight))
+            error.result = result
+            raise error from None
         return result
+
+    def _tell_measured(self, result: Result, run: RunOptions) -> None:
+        """Tell the stored measured value of the pending query, if an earlier run measured it
+        and stopped before telling it (killed during the optimizer update), instead of
+        running that rollout again; it joins `result` like any other evaluation."""
+        pending = self.pending
+        if pending is None or self._running is None:
+            return
+        measured = read_measurement(self._connection, self._header.study_id, pending.id)
+        if measured is None:
+            return
+        if not np.array_equal(measured.theta, pending.theta):
+            # Not this query's (it cannot be: ids are never reused while a query is pending).
+            logger.warning(
+                "study %r: ignoring a stored value of query %d measured at another theta",
+                self.name,
+                pending.id,
+            )
+            return
+        logger.warning(
+            "study %r: query %d (%s) was measured (%r, at %s) by a run that stopped before "
+            "telling it; telling that value instead of running the rollout again",
+            self.name,
+            pending.id,
+            pending.source,
+            measured.value,
+            measured.created_at,
+        )
+        self.tell(pending.id, measured.value)
+        evaluation = Evaluation(
+            pending.id, pending.theta, pending.source, measured.value, pending.update, pending.role
+        )
+        result.history.append(evaluation)
+        if run.callback is not None:
+            run.callback(evaluation)
+
+    def _measure(self, query: Query | int, value: float) -> Measurement | None:
+        """Store the value an evaluator returned for the pending query, before the optimizer
+        update (one short transaction, fenced by the lease): a runner killed during the update
+        loses no rollout, the next run tells the stored value. None if the value would be
+        refused anyway (the tell then raises the specific error, storing nothing).
+
+        Raises:
+            StorageError: the value could not be stored; the message holds it, and how to tell
+                it by hand.
+        """
+        identifier = query.id if isinstance(query, Query) else query
+        try:
+            pending, number, ran = self._optimizer.check_tell(identifier, value)
+            check_magnitudes(pending.id, number, ran)
+        except (ValueError, KeyError):
+            return None
+        owner = None if self._running is None else self._running.owner
+        try:
+            with self._connection.write(
+                f"store the measured value of query {pending.id} of {self.name!r}"
+            ):
+                self._check_writer(f"store the measured value of query {pending.id}")
+                insert_measurement(
+                    self._connection, self._header.study_id, pending.id, number, ran, owner
+                )
+        except StudyBusyError as error:
+            raise StudyBusyError(
+                f"{error} (the value {number!r} of query {pending.id} was not stored)"
+            ) from error
+        except StorageError as error:
+            raise type(error)(
+                f"{error}. The value {number!r} of query {pending.id} ({pending.source}, theta "
+                f"{json.dumps(ran.tolist())}) was measured but could not be stored: once the "
+                f"store is writable, tell it by hand: simtune study tell {self.name} "
+                f"{pending.id} --value={number!r}"
+            ) from error
+        return Measurement(pending.id, number, ran, owner, now())
+
+    def _forget_measurement(self, query: Query | int) -> None:
+        """Drop the stored measured value of `query` (never raises: the caller is handling
+        another error, which says more)."""
+        identifier = query.id if isinstance(query, Query) else query
+        try:
+            with self._connection.write(f"drop the measured value of query {identifier!r}"):
+                self._check_writer(f"drop the measured value of query {identifier!r}")
+                delete_measurements(self._connection, self._header.study_id, identifier)
+        except StorageError as error:
+            logger.warning("study %r: could not drop a measured value: %s", self.name, error)
+
+    def _record_stop(self, stop: StopRequested, in_flight: Query | None) -> str:
+        """Record the failure an operator's stop asked for (`in_flight`: the query whose
+        rollout was ended); returns the message for :class:`StudyStoppedError`."""
+        request = stop.request
+        by = f"the operator's stop ({request.requested_by})"
+        self.sync()
+        pending = self.pending
+        if in_flight is None or pending is None or pending.id != in_flight.id:
+            asked = "" if request.query_id is None else f" for query {request.query_id}"
+            return (
+                f"study {self.name!r} stopped between rollouts on {by}{asked}: no rollout "
+                f'was running, nothing was recorded ("{request.reason}"). Every result so '
+                "far is stored; run again to continue"
+            )
+        if request.query_id is not None and request.query_id != pending.id:
+            return (
+                f"study {self.name!r} stopped on {by}: it named query {request.query_id}, "
+                f"which had already ended; the rollout of query {pending.id} was ended and it "
+                "stays pending (it is evaluated again by the next run)"
+            )
+        self.fail(pending.id, request.reason)
+        return (
+            f"study {self.name!r} stopped on {by}: the rollout of query {pending.id} "
+            f"({pending.source}) was ended and recorded as failed: {request.reason}. Every "
+            "result so far is stored; run again to retry the same parameters under a new id"
+        )
 
     def set_budget(self, budget: int | None) -> None:
         """Change the number of real evaluations the study may use (None: unlimited)."""
@@ -531,8 +658,9 @@ class Study(StudyView):
         if holder is not None and holder.stale_reason() is None:
             raise StudyBusyError(
                 f"cannot {action}: study {self.name!r} in {self._connection.path} is being run "
-                f"by {holder.describe()}; stop that run first (or let it record the result). "
-                "Nothing was written"
+                f"by {holder.describe()}; let it record the result, or end its rollout with "
+                f"`simtune study stop {self.name}` (or `study tell {self.name} ID --failed "
+                "REASON`). Nothing was written"
             )
 
     def lease(self) -> Lease:
@@ -593,6 +721,16 @@ class Study(StudyView):
         """Updates completed (the update index of the next query), in :attr:`update_unit`."""
         self._check_usable()
         return self._optimizer.ask().update
+
+    @property
+    def measured(self) -> Measurement | None:
+        """The value an evaluator returned for the pending query and a runner stored, but did
+        not tell before it stopped (the next run tells it); None if there is none."""
+        self._check_usable()
+        pending = self.pending
+        if pending is None:
+            return None
+        return read_measurement(self._connection, self._header.study_id, pending.id)
 
     @property
     def update_unit(self) -> str:
@@ -729,10 +867,13 @@ class Study(StudyView):
 
 
 class _Leased:
-    """A study as :meth:`Study.optimize` drives it: each ask first checks the runner lease."""
+    """A study as :meth:`Study.optimize` drives it: each ask first checks the runner lease and
+    the operator's stop request, and each value is stored as a measurement before the tell."""
 
     def __init__(self, study: Study, lease: Lease) -> None:
         self._study, self._lease = study, lease
+        #: The query being evaluated (asked, no outcome yet), else None.
+        self.in_flight: Query | None = None
 
     @property
     def theta(self) -> np.ndarray:
@@ -740,13 +881,43 @@ class _Leased:
 
     def ask(self) -> Query:
         self._lease.check()
-        return self._study.ask()
+        self._lease.check_stop(now=True)
+        self.in_flight = self._study.ask()
+        return self.in_flight
 
     def tell(self, query: Query | int, value: float, *, theta: Any = None) -> Trial:
-        return self._study.tell(query, value, theta=theta)
+        # An operator who declared this rollout failed (`tell ID --failed`) while it ran wins
+        # over the value it returned (a callable source cannot be interrupted; an evaluator
+        # may have exited just before the request was seen). A plain `study stop` keeps a
+        # finished rollout's value: the run stops before the next query instead.
+        request = self._lease.stop_request(now=True)
+        identifier = query.id if isinstance(query, Query) else query
+        if request is not None and request.query_id == identifier:
+            raise StopRequested(request)
+        measured = self._study._measure(query, value) if theta is None else None
+        try:
+            trial = self._study.tell(query, value, theta=theta)
+        except RejectedTellError:
+            # The optimizer cannot use the value (the message has it): telling it again in the
+            # next run would fail the same way, so the measurement goes.
+            self._study._forget_measurement(query)
+            raise
+        except StudyBusyError:
+            raise
+        except StorageError as error:
+            if measured is None:
+                raise
+            raise type(error)(
+                f"{error}. The value {measured.value!r} of query {measured.query_id} is stored "
+                "as its measurement: the next run tells it instead of running it again"
+            ) from error
+        self.in_flight = None
+        return trial
 
     def fail(self, query: Query | int, reason: str = "") -> Trial:
-        return self._study.fail(query, reason)
+        trial = self._study.fail(query, reason)
+        self.in_flight = None
+        return trial
 
 
 def _cause(error: BaseException) -> str:
