@@ -53,6 +53,7 @@ def test_a_huge_budget_or_seed_is_refused_cleanly_and_creates_no_store(tmp_path,
         (["0", "0x10"], "must be a real number, got '0x10'"),
         (["0", "--failed", ""], "--failed needs a reason"),
         (["0", "--failed", "   "], "--failed needs a reason"),
+        (["0", "0.5", "--theta", f"[{'9' * 400}, 0.5]"], "--theta holds an integer too large"),
     ],
 )
 def test_sloppy_tell_input_is_refused_without_writing(asked, args, message):
@@ -152,3 +153,47 @@ def test_a_study_in_a_read_only_folder_can_be_read(tmp_path):
     finally:
         folder.chmod(0o755)
         path.chmod(0o644)
+
+
+def _config_with(tmp_path: Path, replace: str, by: str) -> Path:
+    path = write_config(tmp_path, 3)
+    text = path.read_text()
+    assert replace in text
+    changed = tmp_path / "changed.toml"
+    changed.write_text(text.replace(replace, by))
+    return changed
+
+
+@pytest.mark.parametrize(
+    ("replace", "by", "message"),
+    [
+        ("x0 = [0.5, 0.5]\nbounds = [[0.0, 0.0], [1.0, 1.0]]", "x0 = [1e308, 0.5]",
+         "x0 has entries beyond +-1e+100 at indices [0]"),
+        ("bounds = [[0.0, 0.0], [1.0, 1.0]]", "bounds = [[0.0, 0.0], [1.0, 1e200]]",
+         "upper bound has entries beyond +-1e+100 at indices [1]"),
+        ("dimension = 2\nx0 = [0.5, 0.5]", "dimension = 100000000\nx0 = 0.5",
+         "dimension must be an integer from 1 to 10000, got 100000000"),
+        ("x0 = [0.5, 0.5]", f"x0 = [{'9' * 400}, 0.5]",
+         "x0 holds the integer 99999999999999999999... (400 digits)"),
+    ],
+    ids=["x0-1e308", "bound-1e200", "dimension-1e8", "x0-400-digits"],
+)  # fmt: skip
+def test_create_refuses_a_study_whose_every_tell_would_be_refused(tmp_path, replace, by, message):
+    """Issue 29: `create` applies the limits `tell` applies (a study whose x0 or bounds lie
+    beyond them used to be created, then refused every tell), without a traceback."""
+    path, config = tmp_path / "s.sqlite3", _config_with(tmp_path, replace, by)
+    created = simtune_cli("study", "create", "t", "--storage", path, "--config", config)
+    assert created.returncode == 1
+    assert message in created.stderr and "Traceback" not in created.stderr
+    assert not path.exists()
+
+
+def test_verify_steps_are_bounded(asked):
+    for steps in ("99999999999999999999", "1001", "-1", "2.5"):
+        verified = simtune_cli("study", "verify", "t", "--storage", asked, "--steps", steps)
+        assert verified.returncode == 2
+        assert "--steps: must be an integer from 0 to 1000" in verified.stderr
+    from simtune.storage.verify import verify
+
+    with pytest.raises(ValueError, match="steps must be an integer from 0 to 1000"):
+        verify(asked, "t", steps=10**20)

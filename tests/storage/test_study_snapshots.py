@@ -221,3 +221,32 @@ def test_a_snapshot_is_not_used_once_the_events_before_it_were_edited(store, whi
             Study.load(store, "t")
     else:
         assert "the events up to its snapshot (event" in same_as_replay(store)
+
+
+def test_a_deeply_nested_snapshot_falls_back_to_replay_and_verify_says_it_compared_nothing(
+    store, caplog
+):
+    """Issue 29: a checksum-valid snapshot nested 100 000 deep made `status`, `ask` and
+    `verify` crash with RecursionError; like every other parse error it means replaying, and
+    `verify`, whose two sides then both replayed, says it could not compare."""
+    from simtune.storage.export import status
+    from simtune.storage.verify import verify
+
+    depth = 100_000
+    document, arrays = '{"a":' * depth + "1" + "}" * depth, b""
+    rewrite(store, state=document, arrays=arrays, checksum=checksum(document, arrays))
+    result = verify(store, "t", steps=1)
+    assert not result.compared and not result.identical and result.differences == []
+    assert "RecursionError" in result.note
+    with Study.load(store, "t") as study:
+        assert status(study)["name"] == "t"  # `simtune study status` works
+    with caplog.at_level(logging.WARNING, logger="simtune.storage.study"):
+        note = same_as_replay(store)  # (its ask writes a new snapshot)
+    assert note.startswith("replayed ") and "unusable (RecursionError" in note, note
+
+
+def test_verify_still_compares_a_usable_snapshot(store):
+    from simtune.storage.verify import verify
+
+    result = verify(store, "t", steps=1)
+    assert result.compared and result.identical, result

@@ -114,10 +114,11 @@ def register(subparsers: argparse._SubParsersAction) -> None:
     verify.add_argument("name", metavar="NAME")
     verify.add_argument(
         "--steps",
-        type=int,
+        type=_steps,
         default=3,
         metavar="K",
-        help="also compare K further in-memory steps (made-up values, never stored; default 3)",
+        help="also compare K further in-memory steps (made-up values, never stored; default 3, "
+        "at most 1000)",
     )
 
     run = action("run", _run, "evaluate queries with evaluator commands until the budget")
@@ -485,6 +486,12 @@ def _verify(args: argparse.Namespace) -> int:
     print(f"study {result.name}: {result.events} events")
     print(f"  snapshot path  {result.snapshot_seconds:.3f} s ({result.note})")
     print(f"  full replay    {result.replay_seconds:.3f} s")
+    if not result.compared:
+        print(
+            f"  NOT COMPARED   the snapshot could not be used ({result.note}), so both sides "
+            "replayed the events and there was nothing to compare"
+        )
+        return 1
     if result.identical:
         print(
             f"  identical      optimizer state, next query and {result.steps} further "
@@ -852,7 +859,13 @@ def _theta(text: str | None) -> list[float] | None:
         isinstance(x, int | float) and not isinstance(x, bool) for x in theta
     ):
         raise ValueError(f"--theta must be a JSON list of numbers, got {text!r}")
-    return theta
+    try:
+        return [float(x) for x in theta]
+    except OverflowError as error:  # a 400-digit integer
+        raise ValueError(
+            f"--theta holds an integer too large for a floating-point number: {text[:60]!r}"
+            + ("..." if len(text) > 60 else "")
+        ) from error
 
 
 _DECIMAL = re.compile(r"[+-]?(\d+\.?\d*|\.\d+)([eE][+-]?\d+)?")

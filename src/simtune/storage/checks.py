@@ -10,7 +10,7 @@ from typing import Any
 
 import numpy as np
 
-from simtune.errors import EvaluationError, InvalidValueError, OutOfBoundsError
+from simtune.errors import EvaluationError, InvalidValueError, OutOfBoundsError, ShapeError
 from simtune.optimizers.base import Optimizer, Query
 from simtune.sources import QuerySource, Source, SourceLike, call_source, check_value
 from simtune.storage.errors import ConfigMismatchError
@@ -129,6 +129,40 @@ MAX_ABS_VALUE = 1e100
 #: far below this limit; those failures are caught by telling the optimizer before the event
 #: is committed (see `Study.tell`).
 MAX_ABS_THETA = 1e100
+
+
+#: Most parameters a study accepts. GIBO's models hold `d x d` and `n d x n d` matrices; at
+#: 10 000 parameters a single `d x d` float64 matrix is 800 MB already, so a larger dimension
+#: is a mistake in the configuration (100 000 000 used to end in a MemoryError traceback).
+MAX_DIMENSION = 10_000
+
+
+def check_start(optimizer: Optimizer) -> None:
+    """Refuse a study whose every tell would be refused: more than :data:`MAX_DIMENSION`
+    parameters, or a start point or bound beyond the θ range a tell accepts.
+
+    Raises:
+        ShapeError: too many parameters.
+        OutOfBoundsError: an entry of x0 or of the bounds beyond +-:data:`MAX_ABS_THETA`.
+    """
+    x0 = np.asarray(optimizer.x0, dtype=float)
+    if x0.size > MAX_DIMENSION:
+        raise ShapeError(
+            f"a study accepts at most {MAX_DIMENSION} parameters, got {x0.size}; nothing was "
+            "created"
+        )
+    named = [("x0", x0)]
+    if optimizer.bounds is not None:
+        named += [("lower bound", optimizer.bounds[0]), ("upper bound", optimizer.bounds[1])]
+    for what, array in named:
+        too_large = np.flatnonzero(~(np.abs(np.asarray(array, dtype=float)) <= MAX_ABS_THETA))
+        if too_large.size:
+            raise OutOfBoundsError(
+                f"{what} has entries beyond +-{MAX_ABS_THETA:g} at indices "
+                f"{too_large[:10].tolist()} ({np.asarray(array)[too_large[:10]].tolist()}): "
+                "every tell of such a study would be refused (larger parameters overflow the "
+                "model's float64 arithmetic); rescale the parameters. Nothing was created"
+            )
 
 
 def check_magnitudes(query_id: int, value: float, theta: Any) -> None:

@@ -31,7 +31,7 @@ from typing import Any
 
 from simtune.optimizers import METHODS, Optimizer
 from simtune.optimizers.base import OptimizerConfig
-from simtune.storage.checks import MAX_INTEGER
+from simtune.storage.checks import MAX_DIMENSION, MAX_INTEGER
 from simtune.storage.errors import StudyConfigError
 
 STUDY_KEYS = ("method", "seed", "budget", "dimension", "x0", "bounds", "direction")
@@ -174,18 +174,37 @@ def _x0(study: Mapping[str, Any], path: Path) -> list[float]:
         raise StudyConfigError(f"{path}: [study] needs x0 (the start parameters)")
     x0, dimension = study["x0"], study.get("dimension")
     if dimension is not None and (
-        isinstance(dimension, bool) or not isinstance(dimension, int) or dimension < 1
+        isinstance(dimension, bool)
+        or not isinstance(dimension, int)
+        or not 1 <= dimension <= MAX_DIMENSION
     ):
-        raise StudyConfigError(f"{path}: dimension must be a positive integer, got {dimension!r}")
+        raise StudyConfigError(
+            f"{path}: dimension must be an integer from 1 to {MAX_DIMENSION}, got {dimension!r}"
+        )
     if _is_number(x0):
         if dimension is None:
             raise StudyConfigError(f"{path}: x0 = {x0!r} is a number; set dimension too")
-        return [float(x0)] * dimension
+        return [_float(x0, "x0", path)] * dimension
     if not isinstance(x0, list) or not x0 or not all(_is_number(x) for x in x0):
         raise StudyConfigError(f"{path}: x0 must be a list of numbers, got {x0!r}")
+    if len(x0) > MAX_DIMENSION:
+        raise StudyConfigError(
+            f"{path}: x0 has {len(x0)} entries; a study accepts at most {MAX_DIMENSION}"
+        )
     if dimension is not None and len(x0) != dimension:
         raise StudyConfigError(f"{path}: x0 has {len(x0)} entries but dimension = {dimension}")
-    return [float(x) for x in x0]
+    return [_float(x, "x0", path) for x in x0]
+
+
+def _float(value: int | float, what: str, path: Path) -> float:
+    """A TOML number as a float; an integer too large for one is refused, not a traceback."""
+    try:
+        return float(value)
+    except OverflowError as error:
+        raise StudyConfigError(
+            f"{path}: {what} holds the integer {str(value)[:20]}... ({len(str(value))} digits), "
+            "too large for a floating-point number"
+        ) from error
 
 
 def _bounds(bounds: Any, dimension: int, path: Path) -> list[Any]:
@@ -202,6 +221,8 @@ def _bounds(bounds: Any, dimension: int, path: Path) -> list[Any]:
             f"{path}: bounds must be [lower, upper] (numbers or lists of numbers), got {bounds!r}"
         )
     for side, values in zip(("lower", "upper"), bounds, strict=True):
+        for value in values if isinstance(values, list) else [values]:
+            _float(value, f"the {side} bound", path)
         if isinstance(values, list) and len(values) != dimension:
             raise StudyConfigError(
                 f"{path}: the {side} bound {values!r} has {len(values)} entries but x0 has "

@@ -245,8 +245,14 @@ def load_snapshot(
             return Loaded(None, 0, f"the events up to its snapshot (event {seq}) were changed")
         fresh.restore(decode(document, arrays))
         _check_against_events(fresh, live)
-    except (StateError, ValueError, TypeError, KeyError) as error:
-        return Loaded(None, 0, f"its snapshot at event {seq} is unusable ({error})")
+    except Exception as error:
+        # A snapshot is a cache of replay: whatever goes wrong reading it (a malformed or
+        # deeply nested document's RecursionError, an IndexError, an optimizer's own error on
+        # a state it did not write) means replaying instead, never a failing command.
+        expected = isinstance(error, StateError | ValueError | TypeError | KeyError)
+        text = str(error) if expected else f"{type(error).__name__}: {error}"
+        text = text if len(text) <= 200 else text[:197] + "..."
+        return Loaded(None, 0, f"its snapshot at event {seq} is unusable ({text})")
     return Loaded(fresh, seq, f"restored from the snapshot at event {seq}")
 
 

@@ -47,6 +47,7 @@ from simtune.storage.checks import (
     check_matches,
     check_name,
     check_seed,
+    check_start,
     checked_source,
     describe,
     normalized,
@@ -165,6 +166,7 @@ class Study(StudyView):
         check_name(name)
         budget = check_budget(budget)
         check_seed(optimizer.seed)
+        check_start(optimizer)
         method, config = describe(optimizer)
         check_fresh(optimizer)
         metadata = normalized(dict(attrs or {}), "attrs")

@@ -3,7 +3,9 @@
 The study is opened twice, from its snapshot (as every command does) and by replaying every
 stored event into a fresh optimizer; the two optimizer states must be identical byte for byte
 (their encoded snapshots), and so must the pending query and the queries of a few further
-in-memory steps (told made-up values, never written to the file).
+in-memory steps (told made-up values, never written to the file). When the snapshot could not
+be used (damaged, other versions, none yet), both sides replayed and nothing was compared: the
+result says so (`compared` False) instead of calling the two replays identical.
 """
 
 from __future__ import annotations
@@ -20,6 +22,9 @@ from simtune.storage.schema import DEFAULT_TIMEOUT
 from simtune.storage.snapshot import decode, encode
 from simtune.storage.study import Study
 
+#: Most in-memory steps `verify` compares (each is a full optimizer update on both sides).
+MAX_STEPS = 1000
+
 
 @dataclass
 class Verification:
@@ -34,6 +39,9 @@ class Verification:
     identical: bool
     steps: int
     differences: list[str] = field(default_factory=list)
+    #: Whether a restored snapshot was compared with the replay (False: both sides replayed,
+    #: so `identical` is False without a difference; `note` says why).
+    compared: bool = True
 
     def to_dict(self) -> dict[str, Any]:
         return dict(self.__dict__)
@@ -46,8 +54,8 @@ def verify(
 
     Nothing is written to the store.
     """
-    if steps < 0:
-        raise ValueError(f"steps must be >= 0, got {steps}")
+    if isinstance(steps, bool) or not isinstance(steps, int) or not 0 <= steps <= MAX_STEPS:
+        raise ValueError(f"steps must be an integer from 0 to {MAX_STEPS}, got {steps!r}")
     from simtune.optimizers import METHODS  # import the optimizers (torch) before timing
 
     assert METHODS
@@ -61,6 +69,7 @@ def verify(
             events = fast._seen_seq
             note = fast.snapshot_note
             used = note.startswith("restored")
+            compared = used or events == 0  # no events: both start fresh, nothing to restore
             differences = _compare(fast.optimizer, slow.optimizer, steps)
         finally:
             slow.close()
@@ -73,9 +82,10 @@ def verify(
         used,
         middle - start,
         end - middle,
-        not differences,
+        compared and not differences,
         steps,
         differences,
+        compared,
     )
 
 
