@@ -192,13 +192,19 @@ class CommandSource:
     def __post_init__(self) -> None:
         self.timeout = check_timeout(self.timeout)
 
-    def evaluate(self, query: Query, **context: Any) -> float:
+    def evaluate(self, query: Query, *, spool: str | None = None, **context: Any) -> float:
         """Run the command on `query`: the JSON holds `theta`, `id`, `source`, `update`,
-        `role`, `attempt`, then the keys of `context` (`study run` adds `study`)."""
-        fields = {key: value for key, value in query.to_dict().items() if key != "theta"}
-        return self(query.theta, **fields, **context)
+        `role`, `attempt`, then the keys of `context` (`study run` adds `study`).
 
-    def __call__(self, theta: np.ndarray, **context: Any) -> float:
+        Args:
+            spool: a file the guard writes the tail of the command's stdout to once the command
+                exited with status 0, before the value reaches this process (`study run` reads
+                it back if it was killed before it stored the value: :func:`read_spool`).
+        """
+        fields = {key: value for key, value in query.to_dict().items() if key != "theta"}
+        return self(query.theta, spool=spool, **fields, **context)
+
+    def __call__(self, theta: np.ndarray, *, spool: str | None = None, **context: Any) -> float:
         """Run the command on `theta`; the JSON holds `theta`, then the keys of `context`."""
         payload = {"theta": np.asarray(theta, dtype=float).tolist(), **context}
         text = json.dumps(payload)
@@ -208,14 +214,14 @@ class CommandSource:
             handle.write(text)
             query_file = handle.name
         try:
-            return self._run(text, query_file)
+            return self._run(text, query_file, spool)
         finally:
             try:
                 os.unlink(query_file)
             except FileNotFoundError:  # the guard removed it
                 pass
 
-    def _run(self, text: str, query_file: str) -> float:
+    def _run(self, text: str, query_file: str, spool: str | None) -> float:
         command = self.command.replace("{query_file}", shlex.quote(query_file))
         env = {**os.environ, **self.env, "SIMTUNE_QUERY_FILE": query_file}
         # The guard runs in its own session: neither a Ctrl-C in the terminal nor a kill of
@@ -225,7 +231,7 @@ class CommandSource:
         guard_command = [sys.executable, "-I", "-S", _GUARD, str(os.getpid()), command]
         try:
             process = subprocess.Popen(
-                [*guard_command, str(report_end), query_file],
+                [*guard_command, str(report_end), query_file, spool or ""],
                 stdin=subprocess.PIPE,
                 stdout=subprocess.PIPE,
                 stderr=subprocess.PIPE,
@@ -364,6 +370,19 @@ def _stop(process: subprocess.Popen[bytes]) -> None:
         process.wait()
     except ProcessLookupError:  # pragma: no cover - already gone
         process.wait()
+
+
+def read_spool(path: str, where: str) -> float:
+    """The value in a spool file the guard wrote for a command that exited with status 0
+    (see :meth:`CommandSource.evaluate`), read as from its stdout.
+
+    Raises:
+        OSError: the file cannot be read.
+        EvaluationError: its last line is not a usable value.
+    """
+    with open(path, "rb") as handle:
+        text = handle.read().decode("utf-8", errors="replace")
+    return parse_value(text, where)
 
 
 def parse_value(stdout: str, where: str) -> float:

@@ -15,6 +15,7 @@ import json
 import sqlite3
 import subprocess
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -35,6 +36,7 @@ from study_helpers import (
 )
 
 from simtune.storage import Study
+from simtune.storage.spool import spool_path
 
 
 def put_measurement(path: Path, query_id: int, value: float, theta: list[float]) -> None:
@@ -81,7 +83,8 @@ def test_a_resumed_run_tells_the_stored_value_instead_of_running_the_rollout(tmp
     assert measurements(path) == []
 
 
-def test_a_tell_or_failure_by_hand_or_an_undo_drops_the_measurement(tmp_path):
+def test_a_tell_or_failure_by_hand_or_an_undo_drops_the_measurement(tmp_path, monkeypatch):
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))  # where spool files go
     path = tmp_path / "s.sqlite3"
     with Study.create(path, "t", make_hci(), budget=4) as study:
         query = study.ask()
@@ -97,8 +100,10 @@ def test_a_tell_or_failure_by_hand_or_an_undo_drops_the_measurement(tmp_path):
         follow = study.ask()
     put_measurement(path, follow.id, 0.1, follow.theta.tolist())
     with Study.load(path, "t") as study:
+        spooled = spool_path(path, study.header, follow)  # its evaluator's spooled output
+        spooled.write_text("0.1\n")
         study.undo()  # retracts `follow` with the tell before it
-    assert measurements(path) == []
+    assert measurements(path) == [] and not spooled.exists()
 
 
 _FULL_DISK = """
@@ -230,3 +235,34 @@ def _state(pid: int) -> str:
         return Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[0].decode()
     except OSError:
         return "?"
+
+
+def test_a_runner_killed_before_it_stored_the_value_takes_it_from_the_spool(tmp_path):
+    """The value exists only in the runner's memory between the evaluator's exit and the
+    measurement's commit; the guard spools the output first, so a SIGKILL there (the fault
+    point `before-measurement`) costs no rollout either. `undo` removes a study's spools."""
+    path, log, spools = tmp_path / "s.sqlite3", tmp_path / "rollouts.log", tmp_path / "tmp"
+    spools.mkdir()
+    Study.create(path, "t", make_hci(), budget=3).close()
+    command = [
+        sys.executable, "-m", "simtune", "study", "run", "t", "--storage", str(path),
+        "--real-cmd", stub_command("--log", str(log)),
+    ]  # fmt: skip
+    env = {**cli_env(), "TMPDIR": str(spools)}
+    killed = subprocess.run(
+        command, capture_output=True, text=True, timeout=300,
+        env={**env, "SIMTUNE_FAULT": "before-measurement"},
+    )  # fmt: skip
+    assert killed.returncode == -9, killed.stderr
+    assert measurements(path) == []
+    [spooled] = [p for p in spools.iterdir() if p.name.startswith("simtune-value-")]
+    done = subprocess.run(command, capture_output=True, text=True, timeout=300, env=env)
+    assert done.returncode == 0, done.stderr
+    assert "had finished, printing" in done.stderr and "using that value" in done.stderr
+    records = [json.loads(line) for line in log.read_text().splitlines()]
+    started = [record["id"] for record in records if record["event"] == "start"]
+    assert sorted(started) == [0, 1, 2], started  # query 0 was not run again
+    expected = reference(make_hci, 3)
+    with Study.load(path, "t") as study:
+        assert told(study) == history(expected)
+    assert not spooled.exists() and not list(spools.iterdir())  # removed when the run ended

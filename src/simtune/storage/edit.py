@@ -28,6 +28,7 @@ from simtune.storage.records import (
 )
 from simtune.storage.schema import DEFAULT_TIMEOUT, Connection, open_store
 from simtune.storage.snapshot import delete_snapshot
+from simtune.storage.spool import remove_spools
 from simtune.storage.views import StudyView
 
 
@@ -62,8 +63,10 @@ def undo_last_tell(connection: Connection, header: StudyHeader) -> Undone:
     count = retract_events(connection, header.study_id, last.seq, now())
     # The snapshot may hold the retracted values; the study is replayed (and snapshotted) anew.
     delete_snapshot(connection, header.study_id)
-    # A measured value waiting for its tell belongs to a query that is retracted now.
+    # A measured value waiting for its tell (or its evaluator's spooled output) belongs to a
+    # query that is retracted now.
     delete_measurements(connection, header.study_id)
+    remove_spools(connection.path, header)
     return Undone(trial, count)
 
 
@@ -108,6 +111,7 @@ def delete(path: str | Path, name: str, *, timeout: float = DEFAULT_TIMEOUT) -> 
             delete_measurements(connection, header.study_id)
             connection.execute("DELETE FROM events WHERE study_id = ?", (header.study_id,))
             connection.execute("DELETE FROM studies WHERE study_id = ?", (header.study_id,))
+    remove_spools(path, header)
     return view
 
 

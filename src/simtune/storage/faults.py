@@ -5,6 +5,8 @@
 exactly that moment and then SIGCONT it. Unset (always, outside those tests) it does nothing.
 
 Points:
+    before-measurement: an evaluation returned its value to a runner (`study run`: the
+        evaluator has exited, its guard has spooled its output) and nothing is stored yet.
     before-tell-commit: a tell's value was stored as a measurement (`study run`) and applied to
         the optimizer, and its transaction has not started: the window in which a kill used
         to cost a finished rollout.
@@ -16,7 +18,7 @@ import os
 import signal
 
 VARIABLE = "SIMTUNE_FAULT"
-POINTS = ("before-tell-commit",)
+POINTS = ("before-measurement", "before-tell-commit")
 _ACTIONS = {"kill": signal.SIGKILL, "stop": signal.SIGSTOP}
 
 

@@ -17,11 +17,15 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from simtune import loop
+from simtune.errors import EvaluationError
 from simtune.loop import Evaluation, Result, check_source_names
 from simtune.optimizers.base import Optimizer, Query
-from simtune.sources import QUERY_FILE_PREFIX, CommandSource, SourceLike
+from simtune.sources import QUERY_FILE_PREFIX, CommandSource, SourceLike, read_spool
 from simtune.storage.checks import check_range
+from simtune.storage.errors import StudyStoppedError
 from simtune.storage.lease import pid_alive
+from simtune.storage.records import StudyHeader
+from simtune.storage.spool import remove_spools, spool_path
 from simtune.storage.study import Study, default_storage
 
 logger = logging.getLogger(__name__)
@@ -115,7 +119,10 @@ def run_study(
     PID of the running evaluator is recorded in the study's lease, and an operator's stop
     request (`simtune study stop`) read from the lease ends the rollout (the evaluator group is
     killed) and the run, with the failure recorded (:class:`StudyStoppedError`). Query files
-    left in the temporary directory by killed runners are removed first.
+    left in the temporary directory by killed runners are removed first. The guard writes a
+    finished rollout's output to a spool file (:mod:`simtune.storage.spool`) before this
+    process reads it, so a run killed before it stored the value leaves it there, and the next
+    run takes the value from it instead of running the rollout again.
 
     Args:
         study: an open study with a budget.
@@ -150,18 +157,26 @@ def run_study(
                 ),
                 study.name,
                 on_start,
+                study.path,
+                study.header,
             )
             for name, command in used.items()
         }
-        return study.optimize(
-            sources.pop("real"),
-            sims=sources,
-            max_sim_evaluations=max_sim_evaluations,
-            callback=on_evaluation,
-            retries=retries,
-            on_failure=on_failure,
-            lease=lease,
-        )
+        try:
+            result = study.optimize(
+                sources.pop("real"),
+                sims=sources,
+                max_sim_evaluations=max_sim_evaluations,
+                callback=on_evaluation,
+                retries=retries,
+                on_failure=on_failure,
+                lease=lease,
+            )
+        except (EvaluationError, StudyStoppedError):
+            remove_spools(study.path, study.header)  # the last query's failure is recorded
+            raise
+        remove_spools(study.path, study.header)
+        return result
 
 
 def remove_stale_query_files(directory: str | None = None) -> list[str]:
@@ -201,9 +216,29 @@ class _StudyCommand:
     command: CommandSource
     study: str
     on_start: Callable[[Query], None] | None
+    store: Path
+    header: StudyHeader
 
     def evaluate(self, query: Query) -> float:
+        where = f"evaluator {self.command.command!r}"
+        spool = spool_path(self.store, self.header, query)
+        if spool.exists():
+            try:
+                value = read_spool(str(spool), f"the saved output of {where}")
+            except OSError as error:
+                logger.warning("could not read %s (%s); running the rollout", spool, error)
+            else:
+                logger.warning(
+                    "study %r: the evaluator of query %d (%s) had finished, printing %r, when "
+                    "the previous runner stopped; using that value instead of running it again",
+                    self.study,
+                    query.id,
+                    query.source,
+                    value,
+                )
+                return check_range(value, where)
+        remove_spools(self.store, self.header)  # earlier queries': their outcomes are stored
         if self.on_start is not None:
             self.on_start(query)
-        value = self.command.evaluate(query, study=self.study)
-        return check_range(value, f"evaluator {self.command.command!r}")
+        value = self.command.evaluate(query, study=self.study, spool=str(spool))
+        return check_range(value, where)

@@ -896,6 +896,7 @@ class _Leased:
         identifier = query.id if isinstance(query, Query) else query
         if request is not None and request.query_id == identifier:
             raise StopRequested(request)
+        faults.reached("before-measurement")
         measured = self._study._measure(query, value) if theta is None else None
         try:
             trial = self._study.tell(query, value, theta=theta)
