@@ -19,6 +19,12 @@ transaction then checks that nobody wrote to the study meanwhile (otherwise it s
 the file) and writes the event with its snapshot. A rejected or failed write therefore leaves
 both the file and the object unchanged, and a loaded study is in exactly the state of the object
 that wrote it.
+
+While :meth:`Study.optimize` runs the study (holding its lease), each value a source returns is
+first stored as the *measurement* of its query (one short transaction, before the optimizer
+update), and the tell's transaction deletes it: a runner killed during the update loses no
+rollout, since the next run tells the stored measurement instead of evaluating the query again.
+The run also acts on an operator's stop request (:mod:`simtune.storage.control`).
 """
 
 from __future__ import annotations
