@@ -168,6 +168,8 @@ class Attack:
         self.printed_kind: dict[tuple[str, int], str] = {}
         self.trials: dict[str, dict[int, Any]] = {}
         self._sent: list[str] = []
+        self._exits: list[Any] = []
+        self._alive: list[str] = []
 
     # ------------------------------------------------------------------ processes
     def command(self, path: Path, name: str, rollout: float | None = None) -> list[str]:
@@ -242,8 +244,10 @@ class Attack:
             _, stderr = runner.communicate(timeout=60)
         except subprocess.TimeoutExpired:
             self.figures.runners_hung += 1
+            self._exits.append(f"hung in state {_state(runner.pid)}")
             runner.kill()
             _, stderr = runner.communicate()
+        self._exits.append(runner.returncode)
         if expected is not None and runner.returncode not in expected:
             self.figures.unexpected_exits.append(f"{runner.returncode}: {stderr.strip()[-300:]}")
         self._count_recoveries(stderr or "")
@@ -256,7 +260,7 @@ class Attack:
     # ------------------------------------------------------------------ rounds
     def round(self, path: Path, name: str, kind: str) -> None:
         self.figures.rounds[kind] += 1
-        self._sent = []
+        self._sent, self._exits, self._alive = [], [], []
         began = time.time()
         try:
             self._round(path, name, kind)
@@ -264,7 +268,14 @@ class Attack:
             self._label(kind)
             printed = [r["id"] for r in self.records() if r["event"] == "end" and r["t"] >= began]
             self.figures.round_log.append(
-                {"study": name, "kind": kind, "signals": self._sent, "printed": printed}
+                {
+                    "study": name,
+                    "kind": kind,
+                    "signals": self._sent,
+                    "printed": printed,
+                    "exits": self._exits,
+                    "alive": self._alive,
+                }
             )
 
     def _round(self, path: Path, name: str, kind: str) -> None:
@@ -354,6 +365,7 @@ class Attack:
         alive = _wait_gone(str(self.script), ESCAPE)
         self.figures.evaluators_alive_after_run += len(alive)
         for pid in alive:
+            self._alive.append(_cmdline(pid))
             _kill(pid)
         with Study.load(path, name) as study:
             now = {(name, t.id): (t.state, t.value) for t in study.trials if t.state != "pending"}
@@ -436,6 +448,13 @@ def _state(pid: int) -> str:
         return Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[0].decode()
     except OSError:
         return "?"
+
+
+def _cmdline(pid: int) -> str:
+    try:
+        return Path(f"/proc/{pid}/cmdline").read_bytes().replace(b"\0", b" ").decode().strip()
+    except OSError:
+        return f"PID {pid} (gone)"
 
 
 def _continue(runner: Any) -> None:

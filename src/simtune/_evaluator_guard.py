@@ -283,9 +283,14 @@ def main() -> int:
     pidfd = _pidfd(shell.pid)
     while not _exited(shell):
         if stops or os.getppid() != runner:
-            _kill_group(shell.pid)
-            # A shell that exited with status 0 just before the kill had finished its rollout:
-            # its value is kept like that of any finished rollout.
+            # The shell is killed directly too (it may have left its group) but reaped only
+            # here, so that its status is its own: 0 means it exited on its own just before
+            # the kill, having finished its rollout, whose value is then kept like any other.
+            try:
+                os.kill(shell.pid, signal.SIGKILL)
+            except ProcessLookupError:  # pragma: no cover - unreaped, so it still exists
+                pass
+            _kill_group(shell.pid, exclude=shell.pid)
             if shell.wait() == 0 and spool is not None:
                 output.drain(DRAIN, runner)
                 output.save(spool)
