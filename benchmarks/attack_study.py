@@ -194,7 +194,7 @@ class Attack:
             stderr=subprocess.PIPE,
             text=True,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL),
+            preexec_fn=_default_signals,
         )
 
     def cli(self, *args: str) -> subprocess.CompletedProcess[str]:
@@ -448,6 +448,13 @@ def _state(pid: int) -> str:
         return Path(f"/proc/{pid}/stat").read_bytes().rsplit(b")", 1)[1].split()[0].decode()
     except OSError:
         return "?"
+
+
+def _default_signals() -> None:
+    """In the runner: the signal dispositions of a terminal's process, whatever this script
+    inherited (under `nohup` SIGHUP is ignored, in a background job SIGINT)."""
+    for signum in (signal.SIGINT, signal.SIGHUP, signal.SIGTERM):
+        signal.signal(signum, signal.SIG_DFL)
 
 
 def _cmdline(pid: int) -> str:
