@@ -61,18 +61,22 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
     "tests/storage/test_study_concurrency.py": None,
     "tests/storage/test_study_crash_safety.py": None,
     "tests/storage/test_study_run_safety.py": None,
-    "tests/storage/test_study_value_range.py": (
-        "test_the_limits_themselves_are_safe",
-        "test_api_rejections_name_the_value_and_leave_file_and_object_unchanged",
-        "test_a_value_the_optimizer_itself_chokes_on_is_rolled_back",
-        "test_an_evaluator_printing_1e308_is_a_stored_failure_not_a_bricked_study",
+    "tests/storage/test_study_attack.py": None,
+    "tests/storage/test_study_measurements.py": (
+        "test_a_value_that_cannot_be_stored_is_in_the_error_with_the_command_to_tell_it",
+        "test_status_and_ask_show_a_measured_value",
+        "test_a_runner_killed_between_the_value_and_its_commit_loses_no_rollout",
+        "test_a_stop_signal_while_telling_keeps_the_value",
+        "test_a_runner_killed_before_it_stored_the_value_takes_it_from_the_spool",
     ),
-    "tests/storage/test_study_input_checks.py": ("test_a_closed_pipe_ends_status_quietly",),
-    "tests/storage/test_study_edit_commands.py": (
-        "test_edits_are_refused_while_a_runner_holds_the_study",
-        "test_run_prints_a_line_when_each_evaluation_starts",
-        "test_run_shows_the_elapsed_time_on_a_terminal",
+    "tests/storage/test_study_control.py": (
+        "test_an_operator_stop_reaches_the_runner_which_ends_the_rollout_and_records_it",
+        "test_stop_and_unlock_without_a_runner_say_so",
+        "test_unlock_names_the_holder_asks_first_and_refuses_a_live_one",
     ),
+    "tests/storage/test_study_value_range.py": None,
+    "tests/storage/test_study_input_checks.py": None,
+    "tests/storage/test_study_edit_commands.py": None,
     "tests/storage/test_study_simulator_prior.py": None,
     "tests/storage/test_study_snapshots.py": (
         "test_the_study_commands_and_verify",

@@ -9,16 +9,26 @@ evaluation.
 
 from __future__ import annotations
 
+import logging
+import os
+import tempfile
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from simtune import loop
+from simtune.errors import EvaluationError
 from simtune.loop import Evaluation, Result, check_source_names
 from simtune.optimizers.base import Optimizer, Query
-from simtune.sources import CommandSource, SourceLike
+from simtune.sources import QUERY_FILE_PREFIX, CommandSource, SourceLike, read_spool
 from simtune.storage.checks import check_range
+from simtune.storage.errors import StudyStoppedError
+from simtune.storage.lease import pid_alive
+from simtune.storage.records import StudyHeader
+from simtune.storage.spool import remove_spools, spool_path
 from simtune.storage.study import Study, default_storage
+
+logger = logging.getLogger(__name__)
 
 
 def optimize(
@@ -106,7 +116,13 @@ def run_study(
     `attempt`, `study`) on stdin and in `$SIMTUNE_QUERY_FILE`, and prints the value. A failed
     evaluation (crash, non-zero exit, timeout, unparsable or non-finite output) is stored with
     its reason and retried with the same θ under a new id, up to `retries` times in a row. The
-    PID of the running evaluator is recorded in the study's lease.
+    PID of the running evaluator is recorded in the study's lease, and an operator's stop
+    request (`simtune study stop`) read from the lease ends the rollout (the evaluator group is
+    killed) and the run, with the failure recorded (:class:`StudyStoppedError`). Query files
+    left in the temporary directory by killed runners are removed first. The guard writes a
+    finished rollout's output to a spool file (:mod:`simtune.storage.spool`) before this
+    process reads it, so a run killed before it stored the value leaves it there, and the next
+    run takes the value from it instead of running the rollout again.
 
     Args:
         study: an open study with a budget.
@@ -120,6 +136,7 @@ def run_study(
 
     Raises:
         EvaluationError: `retries + 1` evaluations failed in a row (every failure is stored).
+        StudyStoppedError: an operator stopped the run.
     """
     if study.budget is None:
         raise ValueError(f"study {study.name!r} has no budget; set one before running it")
@@ -128,27 +145,67 @@ def run_study(
     used = {name: command for name, command in commands.items() if name in needed}
     check_source_names(needed, used, owner=f"study {study.name!r} ({study.method})", what="command")
     with study.lease() as lease:
+        for path in remove_stale_query_files():
+            logger.info("removed %s, the query file of a runner that is gone", path)
         sources = {
             name: _StudyCommand(
                 replace(
                     command,
                     on_start=lease.set_evaluator,
                     on_end=lambda: lease.set_evaluator(None),
+                    interrupt=lease.check_stop,
                 ),
                 study.name,
                 on_start,
+                study.path,
+                study.header,
             )
             for name, command in used.items()
         }
-        return study.optimize(
-            sources.pop("real"),
-            sims=sources,
-            max_sim_evaluations=max_sim_evaluations,
-            callback=on_evaluation,
-            retries=retries,
-            on_failure=on_failure,
-            lease=lease,
-        )
+        try:
+            result = study.optimize(
+                sources.pop("real"),
+                sims=sources,
+                max_sim_evaluations=max_sim_evaluations,
+                callback=on_evaluation,
+                retries=retries,
+                on_failure=on_failure,
+                lease=lease,
+            )
+        except (EvaluationError, StudyStoppedError):
+            remove_spools(study.path, study.header)  # the last query's failure is recorded
+            raise
+        remove_spools(study.path, study.header)
+        return result
+
+
+def remove_stale_query_files(directory: str | None = None) -> list[str]:
+    """Remove the query files left in the temporary directory by runners that are gone
+    (their PID, part of the name, no longer runs); returns the paths removed.
+
+    The guard removes its query file itself when its runner is killed; this catches the rest
+    (a guard killed too, or a runner killed before its guard started).
+    """
+    folder = directory or tempfile.gettempdir()
+    removed: list[str] = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        if not (name.startswith(QUERY_FILE_PREFIX) and name.endswith(".json")):
+            continue
+        pid_text = name[len(QUERY_FILE_PREFIX) :].split("-", 1)[0]
+        if not pid_text.isdigit() or pid_alive(int(pid_text)):
+            continue
+        path = os.path.join(folder, name)
+        try:
+            if os.stat(path).st_uid == os.getuid():
+                os.unlink(path)
+                removed.append(path)
+        except OSError:
+            continue
+    return removed
 
 
 @dataclass(frozen=True)
@@ -159,9 +216,29 @@ class _StudyCommand:
     command: CommandSource
     study: str
     on_start: Callable[[Query], None] | None
+    store: Path
+    header: StudyHeader
 
     def evaluate(self, query: Query) -> float:
+        where = f"evaluator {self.command.command!r}"
+        spool = spool_path(self.store, self.header, query)
+        if spool.exists():
+            try:
+                value = read_spool(str(spool), f"the saved output of {where}")
+            except OSError as error:
+                logger.warning("could not read %s (%s); running the rollout", spool, error)
+            else:
+                logger.warning(
+                    "study %r: the evaluator of query %d (%s) had finished, printing %r, when "
+                    "the previous runner stopped; using that value instead of running it again",
+                    self.study,
+                    query.id,
+                    query.source,
+                    value,
+                )
+                return check_range(value, where)
+        remove_spools(self.store, self.header)  # earlier queries': their outcomes are stored
         if self.on_start is not None:
             self.on_start(query)
-        value = self.command.evaluate(query, study=self.study)
-        return check_range(value, f"evaluator {self.command.command!r}")
+        value = self.command.evaluate(query, study=self.study, spool=str(spool))
+        return check_range(value, where)
