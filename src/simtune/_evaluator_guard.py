@@ -245,7 +245,7 @@ class _Output:
             _remove(partial)
 
 
-def main() -> int:
+def main() -> int:  # noqa: C901 - one loop owns every stop and exit path of the guard
     runner, command = int(sys.argv[1]), sys.argv[2]
     report = int(sys.argv[3]) if len(sys.argv) > 3 and sys.argv[3] else None
     query_file = sys.argv[4] if len(sys.argv) > 4 and sys.argv[4] else None

@@ -44,7 +44,8 @@ if TYPE_CHECKING:
 class InformationSource(Protocol):
     """A callable returning the (noisy) objective value at `theta`."""
 
-    def __call__(self, theta: np.ndarray) -> float: ...
+    def __call__(self, theta: np.ndarray) -> float:
+        """The value of one rollout at θ."""
 
 
 @runtime_checkable
@@ -55,7 +56,8 @@ class Source(Protocol):
     role (an incumbent re-run), the update index, or the attempt after a failure.
     """
 
-    def evaluate(self, query: Query) -> float: ...
+    def evaluate(self, query: Query) -> float:
+        """The value of one rollout of `query`."""
 
 
 #: What the loop accepts as a source: a :class:`Source`, or a callable `theta -> value`.
@@ -69,6 +71,7 @@ class QuerySource:
     function: Callable[[Query], float]
 
     def evaluate(self, query: Query) -> float:
+        """The wrapped function of the whole query."""
         return self.function(query)
 
 

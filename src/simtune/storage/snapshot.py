@@ -114,6 +114,7 @@ def decode(document: str, arrays: bytes) -> dict[str, Any]:
 
 
 def checksum(document: str, arrays: bytes) -> str:
+    """The SHA-256 of a snapshot's JSON document and its array bytes (hex)."""
     digest = hashlib.sha256()
     digest.update(document.encode("utf-8"))
     digest.update(b"\0")

@@ -44,6 +44,7 @@ class Verification:
     compared: bool = True
 
     def to_dict(self) -> dict[str, Any]:
+        """The fields as a plain dictionary (for JSON)."""
         return dict(self.__dict__)
 
 
