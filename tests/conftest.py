@@ -82,6 +82,7 @@ INTEGRATION: dict[str, tuple[str, ...] | None] = {
         "test_the_study_commands_and_verify",
         "test_every_command_after_the_first_restores_the_snapshot_it_wrote",
         "test_undo_drops_the_snapshot_and_writes_a_new_one",
+        "test_a_deeply_nested_snapshot_falls_back_to_replay_and_verify_says_it_compared_nothing",
     ),
     "tests/storage/test_study_errors.py": (
         "test_permission_denied_is_reported_and_reading_still_works",
