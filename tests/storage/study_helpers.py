@@ -172,3 +172,21 @@ def simtune_main(capsys: Any, *args: str | Path) -> Ran:
         status = exit.code if isinstance(exit.code, int) else 1
     captured = capsys.readouterr()
     return Ran(status, captured.out, captured.err)
+
+
+def sleeping_evaluator(tmp_path: Path, seconds: float = 60, suffix: str = "") -> tuple[str, Path]:
+    """A command whose python grandchild writes its PID to a file (atomically), then sleeps for
+    `seconds` and prints 1.0; `suffix` is appended to the shell command (e.g. "; true")."""
+    import sys
+
+    pid_file = tmp_path / "evaluator.pid"
+    script = tmp_path / "evaluator.py"
+    script.write_text(
+        "import os, sys, time\n"
+        "sys.stdin.read()\n"
+        f"open({str(pid_file)!r} + '.tmp', 'w').write(str(os.getpid()))\n"
+        f"os.replace({str(pid_file)!r} + '.tmp', {str(pid_file)!r})\n"
+        f"time.sleep({seconds!r})\n"
+        "print(1.0)\n"
+    )
+    return f"{sys.executable} {script}{suffix}", pid_file

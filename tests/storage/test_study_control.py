@@ -29,6 +29,7 @@ from study_helpers import (
     drive,
     make_hci,
     simtune_cli,
+    sleeping_evaluator,
     stub_command,
     wait_for,
     write_config,
@@ -178,20 +179,6 @@ def test_a_reused_pid_is_not_taken_for_the_runner_or_its_evaluator(store):
 
 
 # ---------------------------------------------------------------------- real processes
-def sleeping_evaluator(tmp_path: Path) -> tuple[str, Path]:
-    pid_file = tmp_path / "evaluator.pid"
-    script = tmp_path / "evaluator.py"
-    script.write_text(
-        "import os, sys, time\n"
-        "sys.stdin.read()\n"
-        f"open({str(pid_file)!r} + '.tmp', 'w').write(str(os.getpid()))\n"
-        f"os.replace({str(pid_file)!r} + '.tmp', {str(pid_file)!r})\n"
-        "time.sleep(120)\n"
-        "print(1.0)\n"
-    )
-    return f"{sys.executable} {script}", pid_file
-
-
 def start_run(path: Path, command: str) -> subprocess.Popen[str]:
     return subprocess.Popen(
         [sys.executable, "-m", "simtune", "study", "run", "t", "--storage", str(path),
@@ -215,7 +202,7 @@ def cli_store(tmp_path: Path) -> Path:
 def test_an_operator_stop_reaches_the_runner_which_ends_the_rollout_and_records_it(
     cli_store, tmp_path, how
 ):
-    command, pid_file = sleeping_evaluator(tmp_path)
+    command, pid_file = sleeping_evaluator(tmp_path, 120)
     runner = start_run(cli_store, command)
     evaluator = None
     try:

@@ -15,7 +15,14 @@ import time
 from pathlib import Path
 
 import pytest
-from study_helpers import cli_env, simtune_cli, stub_command, wait_for, write_config
+from study_helpers import (
+    cli_env,
+    simtune_cli,
+    sleeping_evaluator,
+    stub_command,
+    wait_for,
+    write_config,
+)
 
 from simtune.storage.export import stored_studies
 from simtune.storage.lease import pid_alive
@@ -26,21 +33,6 @@ GONE_WITHIN = 5.0  # generous: the machine may be loaded; the guard polls every 
 
 def alive(pid: int) -> bool:
     return pid_alive(pid)  # a zombie (exited, unreaped by PID 1) counts as gone
-
-
-def sleeping_evaluator(tmp_path: Path) -> tuple[str, Path]:
-    """A command whose python grandchild writes its PID to a file, then sleeps for a minute."""
-    pid_file = tmp_path / "evaluator.pid"
-    script = tmp_path / "evaluator.py"
-    script.write_text(
-        "import os, sys, time\n"
-        "sys.stdin.read()\n"
-        f"open({str(pid_file)!r} + '.tmp', 'w').write(str(os.getpid()))\n"
-        f"os.replace({str(pid_file)!r} + '.tmp', {str(pid_file)!r})\n"
-        "time.sleep(60)\n"
-        "print(1.0)\n"
-    )
-    return f"{sys.executable} {script}; true", pid_file
 
 
 def start_run(tmp_path: Path, command: str, *extra: str) -> subprocess.Popen[str]:
@@ -61,7 +53,7 @@ def start_run(tmp_path: Path, command: str, *extra: str) -> subprocess.Popen[str
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT, signal.SIGKILL])
 def test_the_evaluator_dies_with_its_runner(tmp_path, signum):
-    command, pid_file = sleeping_evaluator(tmp_path)
+    command, pid_file = sleeping_evaluator(tmp_path, 60, "; true")
     runner = start_run(tmp_path, command)
     evaluator = None
     try:
